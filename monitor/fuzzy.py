@@ -1,0 +1,499 @@
+"""A compiled, vectorised evaluator for scikit-fuzzy control systems.
+
+``scikit-fuzzy``'s :class:`~skfuzzy.control.ControlSystemSimulation` walks a graph
+of Python objects for every evaluation (about 7 ms each on a small system), far
+too slow for six wheels at 100 Hz or for replaying an hour-long log. This module
+reads a :class:`~skfuzzy.control.ControlSystem` once and returns a function that
+evaluates whole numpy batches with the *same arithmetic*:
+
+* fuzzification: ``np.interp`` of the input, clipped to the antecedent universe,
+  on each term's sampled membership array (what ``interp_membership`` does);
+* rule antecedents: the rule's own ``and_func`` / ``or_func`` (Mamdani min/max by
+  default) and ``1 - x`` for NOT, applied to arrays;
+* activation ``firing * weight`` and accumulation with the consequent's
+  ``accumulation_method`` (max by default);
+* defuzzification on skfuzzy's *upsampled* universe: the universe plus the points
+  where each term's membership crosses its cut level, so that centroid, bisector,
+  mom, som and lom agree with ``ControlSystemSimulation.compute()`` (tested to
+  1e-6 on random systems). Where skfuzzy leaves an output undefined (no rule
+  fires, zero area) the compiled evaluator returns NaN.
+
+The centroid, by far the most used method, has a fast path: grid trapezoids for
+all rows at once, refined only in the few (row, segment) cells that contain a
+cut crossing. The other methods build the full upsampled grid per row.
+
+Example
+-------
+>>> evaluate = compile_system(system)
+>>> evaluate({"error": np.array([0.1, 0.4]), "delta": 0.0})["confidence"]
+array([0.17, 0.62])
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, Union
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["compile_system", "CompiledSystem", "FuzzyCompileError"]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+ArrayOrScalar = Union[float, FloatArray]
+
+_CHUNK_ROWS = 8192  # rows per block: bounds the memory of the (rows x universe) work arrays
+
+
+class FuzzyCompileError(ValueError):
+    """The control system uses something the compiler does not support."""
+
+
+# ----------------------------------------------------------------------------- compiled pieces
+
+
+@dataclass(frozen=True)
+class _Antecedent:
+    label: str
+    universe: FloatArray
+    lo: float
+    hi: float
+    term_mfs: dict[str, FloatArray]  # term label -> membership on universe
+
+
+@dataclass(frozen=True)
+class _Consequent:
+    label: str
+    universe: FloatArray
+    term_labels: tuple[str, ...]
+    term_mfs: FloatArray  # (T, U)
+    method: str
+    accumulate: Callable[[Any, Any], Any]
+    runs: tuple[tuple[tuple[int, int, bool], ...], ...]  # per term: monotone runs (start, end, rising)
+    supports: tuple[tuple[int, int], ...]                 # per term: [lo, hi) of its non-zero samples
+    weights: FloatArray                                   # (U, 2): trapezoid area / moment weights
+
+
+# An expression node evaluates to membership arrays given the fuzzified terms.
+_Expr = Callable[[Mapping[tuple[str, str], FloatArray]], FloatArray]
+
+
+@dataclass(frozen=True)
+class _Rule:
+    expr: _Expr
+    consequents: tuple[tuple[str, str, float], ...]  # (consequent label, term label, weight)
+
+
+def _compile_expr(node: Any, agg: Any) -> _Expr:
+    from skfuzzy.control.antecedent_consequent import Antecedent
+    from skfuzzy.control.term import Term, TermAggregate
+
+    if isinstance(node, Term):
+        if not isinstance(node.parent, Antecedent):
+            raise FuzzyCompileError(f"rule antecedent uses a consequent term {node!r}")
+        key = (node.parent.label, node.label)
+        return lambda mu: mu[key]
+    if isinstance(node, TermAggregate):
+        a = _compile_expr(node.term1, agg)
+        if node.kind == "not":
+            return lambda mu: 1.0 - a(mu)
+        b = _compile_expr(node.term2, agg)
+        if node.kind == "and":
+            f_and = agg.and_func
+            return lambda mu: np.asarray(f_and(a(mu), b(mu)), dtype=np.float64)
+        if node.kind == "or":
+            f_or = agg.or_func
+            return lambda mu: np.asarray(f_or(a(mu), b(mu)), dtype=np.float64)
+        raise FuzzyCompileError(f"unsupported term aggregate kind {node.kind!r}")
+    raise FuzzyCompileError(f"unsupported rule antecedent {node!r}")
+
+
+class CompiledSystem:
+    """Callable evaluator of one control system: ``evaluate({label: values}) -> {label: values}``.
+
+    Inputs may be scalars or arrays (broadcast together); outputs have the broadcast
+    shape, or are Python floats when every input is a scalar. Inputs outside an
+    antecedent's universe are clipped to it, as skfuzzy does; NaN or infinite
+    inputs raise ``ValueError``.
+    """
+
+    def __init__(self, system: Any) -> None:
+        from skfuzzy.control import ControlSystem
+
+        if not isinstance(system, ControlSystem):
+            raise FuzzyCompileError(f"expected a skfuzzy ControlSystem, got {type(system).__name__}")
+        self._antecedents: dict[str, _Antecedent] = {}
+        for ant in system.antecedents:
+            uni = np.asarray(ant.universe, dtype=np.float64).ravel()
+            if uni.size < 2 or np.any(np.diff(uni) <= 0):
+                raise FuzzyCompileError(f"antecedent {ant.label!r}: universe must be strictly increasing, >= 2 points")
+            if not ant.terms:
+                raise FuzzyCompileError(f"antecedent {ant.label!r} has no terms")
+            self._antecedents[ant.label] = _Antecedent(
+                label=ant.label, universe=uni, lo=float(uni.min()), hi=float(uni.max()),
+                term_mfs={t.label: np.asarray(t.mf, dtype=np.float64).ravel() for t in ant.terms.values()})
+        self._consequents: dict[str, _Consequent] = {}
+        for con in system.consequents:
+            uni = np.asarray(con.universe, dtype=np.float64).ravel()
+            if uni.size < 2 or np.any(np.diff(uni) <= 0):
+                raise FuzzyCompileError(f"consequent {con.label!r}: universe must be strictly increasing, >= 2 points")
+            method = str(con.defuzzify_method).lower()
+            if method not in ("centroid", "bisector", "mom", "som", "lom"):
+                raise FuzzyCompileError(f"consequent {con.label!r}: unsupported defuzzify method {method!r}")
+            labels = tuple(con.terms)
+            self._consequents[con.label] = _Consequent(
+                label=con.label, universe=uni, term_labels=labels,
+                term_mfs=np.stack([np.asarray(con.terms[lb].mf, dtype=np.float64).ravel() for lb in labels]),
+                method=method, accumulate=con.accumulation_method,
+                runs=tuple(_monotone_runs(np.asarray(con.terms[lb].mf, dtype=np.float64).ravel())
+                           for lb in labels),
+                supports=tuple(_support(np.asarray(con.terms[lb].mf, dtype=np.float64).ravel()) for lb in labels),
+                weights=np.stack(_trapezoid_weights(uni), axis=1))
+        self._rules: list[_Rule] = []
+        for rule in system.rules:
+            expr = _compile_expr(rule.antecedent, rule._aggregation_methods)
+            cons = tuple((wt.term.parent.label, wt.term.label, float(wt.weight)) for wt in rule.consequent)
+            self._rules.append(_Rule(expr=expr, consequents=cons))
+        if not self._rules:
+            raise FuzzyCompileError("the control system has no rules")
+
+    @property
+    def input_labels(self) -> tuple[str, ...]:
+        return tuple(self._antecedents)
+
+    @property
+    def output_labels(self) -> tuple[str, ...]:
+        return tuple(self._consequents)
+
+    def __call__(self, inputs: Mapping[str, ArrayOrScalar]) -> dict[str, Any]:
+        missing = [lb for lb in self._antecedents if lb not in inputs]
+        if missing:
+            raise ValueError(f"missing fuzzy input(s): {', '.join(missing)}")
+        unknown = [lb for lb in inputs if lb not in self._antecedents]
+        if unknown:
+            raise ValueError(f"unknown fuzzy input(s): {', '.join(unknown)}; expected {', '.join(self._antecedents)}")
+        arrays = {lb: np.asarray(inputs[lb], dtype=np.float64) for lb in self._antecedents}
+        for lb, a in arrays.items():
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"fuzzy input {lb!r}: non-finite value (NaN or inf)")
+        scalar = all(a.ndim == 0 for a in arrays.values())
+        try:
+            bcast = np.broadcast_arrays(*arrays.values())
+        except ValueError as e:
+            raise ValueError(f"fuzzy inputs do not broadcast together: {e}") from None
+        shape = bcast[0].shape
+        flat = {lb: b.reshape(-1) for lb, b in zip(arrays, bcast, strict=True)}
+        n = int(np.prod(shape)) if shape else 1
+        outs = {lb: np.empty(n, dtype=np.float64) for lb in self._consequents}
+        for start in range(0, n, _CHUNK_ROWS):
+            stop = min(n, start + _CHUNK_ROWS)
+            block = self._evaluate_block({lb: v[start:stop] for lb, v in flat.items()})
+            for lb, v in block.items():
+                outs[lb][start:stop] = v
+        if scalar:
+            return {lb: float(v[0]) for lb, v in outs.items()}
+        return {lb: v.reshape(shape) for lb, v in outs.items()}
+
+    # ------------------------------------------------------------------ internals
+
+    def _evaluate_block(self, inputs: Mapping[str, FloatArray]) -> dict[str, FloatArray]:
+        mu: dict[tuple[str, str], FloatArray] = {}
+        for lb, ant in self._antecedents.items():
+            x = np.clip(inputs[lb], ant.lo, ant.hi)
+            for tl, mf in ant.term_mfs.items():
+                mu[(lb, tl)] = np.interp(x, ant.universe, mf)
+        rows = next(iter(inputs.values())).shape[0]
+        cuts: dict[tuple[str, str], Any] = {}
+        for rule in self._rules:
+            firing = rule.expr(mu)
+            if firing.shape != (rows,):
+                firing = np.broadcast_to(firing, (rows,))
+            for clabel, tlabel, weight in rule.consequents:
+                value = firing * weight
+                key = (clabel, tlabel)
+                if key in cuts:
+                    acc = self._consequents[clabel].accumulate
+                    cuts[key] = np.asarray(acc(value, cuts[key]), dtype=np.float64)
+                else:
+                    cuts[key] = value
+        result: dict[str, FloatArray] = {}
+        for clabel, con in self._consequents.items():
+            present = [i for i, tl in enumerate(con.term_labels) if (clabel, tl) in cuts]
+            if not present:
+                result[clabel] = np.full(rows, np.nan)
+                continue
+            c = np.empty((rows, len(present)))
+            for j, i in enumerate(present):
+                c[:, j] = cuts[(clabel, con.term_labels[i])]
+            mfs = con.term_mfs[present]
+            if con.method == "centroid":
+                result[clabel] = _centroid_fast(con.universe, mfs, c, [con.runs[i] for i in present],
+                                                [con.supports[i] for i in present], con.weights)
+            else:
+                result[clabel] = _defuzz_dense(con.universe, mfs, c, con.method)
+        return result
+
+
+def compile_system(system: Any) -> CompiledSystem:
+    """Compile a scikit-fuzzy ``ControlSystem`` into a vectorised evaluator.
+
+    Parameters
+    ----------
+    system : skfuzzy.control.ControlSystem
+        Antecedents/consequents with any sampled membership functions (trimf,
+        trapmf, gaussmf, arbitrary arrays), rules with AND / OR / NOT and optional
+        consequent weights, defuzzification by centroid, bisector, mom, som or lom.
+
+    Returns
+    -------
+    CompiledSystem
+        ``evaluate({"antecedent_label": array, ...}) -> {"consequent_label": array}``.
+    """
+    return CompiledSystem(system)
+
+
+# ----------------------------------------------------------------------------- defuzzification
+
+
+def _crossings(u: FloatArray, mfs: FloatArray, c: FloatArray) -> tuple[npt.NDArray[np.bool_], FloatArray]:
+    """Where each term's membership crosses its cut, per row (skfuzzy ``_interp_universe_fast``).
+
+    Returns ``cross`` (rows, T, U-1) and ``x`` (rows, T, U-1): the crossing abscissa of
+    each segment (meaningful where ``cross``).
+    """
+    cc = c[:, :, None]
+    above = np.where(cc == 0.0, mfs[None] > 0.0, mfs[None] >= cc)
+    cross = above[:, :, 1:] != above[:, :, :-1]
+    m0 = mfs[None, :, :-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = u[:-1] + (cc - m0) * (u[1:] - u[:-1]) / (mfs[None, :, 1:] - m0)
+    return cross, x
+
+
+def _monotone_runs(mf: FloatArray) -> tuple[tuple[int, int, bool], ...]:
+    """Split a sampled membership into maximal monotone runs of segments.
+
+    Each run (start, end, rising) covers points start..end; flat segments join the run
+    they are in. A cut level crosses a monotone run at most once, so crossings can be
+    found with one ``searchsorted`` per run instead of a scan of the whole universe.
+    """
+    d = np.diff(mf)
+    runs: list[tuple[int, int, bool]] = []
+    start, direction = 0, 0  # 0: undecided (flat so far), +1 rising, -1 falling
+    for k, dk in enumerate(d):
+        sgn = 1 if dk > 0 else (-1 if dk < 0 else 0)
+        if sgn and direction and sgn != direction:
+            runs.append((start, k, direction > 0))
+            start, direction = k, sgn
+        elif sgn and not direction:
+            direction = sgn
+    runs.append((start, mf.size - 1, direction >= 0))
+    return tuple(runs)
+
+
+def _run_crossings(mfs: FloatArray, c: FloatArray,
+                   runs: list[tuple[tuple[int, int, bool], ...]]) -> tuple[IntArray, IntArray, IntArray]:
+    """(row, term, segment) of every crossing of a positive cut, as skfuzzy's ``_interp_universe_fast``.
+
+    skfuzzy marks points ``mf >= c`` and takes the segments where that test changes;
+    within a monotone run it changes at most once, so one ``searchsorted`` finds it.
+    """
+    rs: list[IntArray] = []
+    ts: list[IntArray] = []
+    ks: list[IntArray] = []
+    for t, term_runs in enumerate(runs):
+        ct = c[:, t]
+        # A zero cut adds points only at the feet of the term (on grid points, to within
+        # one ulp): they change no trapezoid sum, so the centroid ignores them.
+        positive = ct > 0.0
+        for s, e, rising in term_runs:
+            vals = mfs[t, s:e + 1]
+            n = vals.size
+            if rising:
+                cnt = np.searchsorted(vals, ct, side="left")            # points with mf < c come first
+            else:
+                cnt = n - np.searchsorted(vals[::-1], ct, side="left")  # points with mf >= c come first
+            hit = np.nonzero((cnt > 0) & (cnt < n) & positive)[0]
+            if hit.size:
+                rs.append(hit)
+                ts.append(np.full(hit.size, t))
+                ks.append(s + cnt[hit] - 1)
+    if not rs:
+        empty = np.zeros(0, dtype=np.intp)
+        return empty, empty, empty
+    return np.concatenate(rs), np.concatenate(ts), np.concatenate(ks)
+
+
+def _trapezoid_weights(u: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Weights w_a, w_m with area = y @ w_a and first moment = y @ w_m for a piecewise-linear y on u.
+
+    Per segment: area = dx (y1 + y2) / 2, moment*area = dx^2 (y2 + y1/2) / 3 + x1 * area,
+    the sums skfuzzy's ``centroid`` forms segment by segment.
+    """
+    dx = u[1:] - u[:-1]
+    wa = np.zeros_like(u)
+    wm = np.zeros_like(u)
+    wa[:-1] += 0.5 * dx
+    wa[1:] += 0.5 * dx
+    wm[:-1] += dx * dx / 6.0 + u[:-1] * 0.5 * dx
+    wm[1:] += dx * dx / 3.0 + u[:-1] * 0.5 * dx
+    return wa, wm
+
+
+def _support(mf: FloatArray) -> tuple[int, int]:
+    nz = np.nonzero(mf > 0)[0]
+    return (int(nz[0]), int(nz[-1]) + 1) if nz.size else (0, 0)
+
+
+def _centroid_fast(u: FloatArray, mfs: FloatArray, c: FloatArray,
+                   runs: list[tuple[tuple[int, int, bool], ...]],
+                   supports: list[tuple[int, int]], weights: FloatArray) -> FloatArray:
+    """Centroid on skfuzzy's upsampled universe, refined only where crossings occur.
+
+    ``u`` (U,), ``mfs`` (T, U) term memberships, ``c`` (rows, T) cut levels.
+    """
+    rows = c.shape[0]
+    # Output mf on the grid, stored transposed (U, rows): every operation below runs over
+    # contiguous rows, and only over each term's support.
+    yt = np.zeros((u.size, rows))
+    ct = np.ascontiguousarray(c.T)                                      # (T, rows)
+    for i, (lo, hi) in enumerate(supports):
+        if hi > lo:
+            seg = yt[lo:hi]
+            np.maximum(seg, np.minimum(mfs[i, lo:hi, None], ct[i]), out=seg)
+    # Column sums accumulate grid point by grid point: each row's result does not depend on
+    # how many rows share the batch (a live sample and its replay agree bit for bit).
+    # (cumsum accumulates strictly in order, whatever the array shape; ``sum`` would switch
+    # to pairwise summation for a single row)
+    total_area = np.cumsum(yt * weights[:, 0:1], axis=0)[-1]
+    total_moment = np.cumsum(yt * weights[:, 1:2], axis=0)[-1]
+    y = yt.T
+    r, t, k = _run_crossings(mfs, c, runs)
+    if r.size:
+        # Crossing abscissae, only where they exist (skfuzzy's formula, same operation order).
+        m0 = mfs[t, k]
+        xc = u[k] + (c[r, t] - m0) * (u[k + 1] - u[k]) / (mfs[t, k + 1] - m0)
+        # Group by (row, segment): each refined cell holds u_k, its crossings (sorted), u_{k+1}.
+        cell = r * (u.size - 1) + k
+        order = np.argsort(cell, kind="stable")
+        cell, xc = cell[order], xc[order]
+        starts = np.empty(cell.size, dtype=bool)                       # cells are sorted: group runs
+        starts[0] = True
+        np.not_equal(cell[1:], cell[:-1], out=starts[1:])
+        first = np.flatnonzero(starts)
+        uniq = cell[first]
+        counts = np.diff(np.append(first, cell.size))
+        ntl = mfs.shape[0]
+        pts = np.full((uniq.size, ntl), np.nan)
+        slot = np.arange(cell.size) - np.repeat(first, counts)
+        pts[np.repeat(np.arange(uniq.size), counts), slot] = xc
+        pts.sort(axis=1)                                                # NaN padding sorts last
+        rr = uniq // (u.size - 1)
+        kk = uniq % (u.size - 1)
+        uk, uk1 = u[kk], u[kk + 1]
+        pts = np.where(np.isnan(pts), uk1[:, None], pts)                # padding: zero-width at the end
+        xs = np.concatenate([uk[:, None], pts, uk1[:, None]], axis=1)    # (N, T+2)
+        # Output mf at those points: max_t min(c_t, linear interpolation of mf_t on the segment).
+        dxs = xs - uk[:, None]                                          # (N, P)
+        ys = np.zeros_like(xs)
+        for i in range(mfs.shape[0]):
+            a0 = mfs[i, kk]
+            slope = (mfs[i, kk + 1] - a0) / (uk1 - uk)
+            np.maximum(ys, np.minimum(c[rr, i][:, None], a0[:, None] + dxs * slope[:, None]), out=ys)
+        ys[:, 0] = y[rr, kk]                                            # exact grid end values
+        ys[:, -1] = y[rr, kk + 1]
+        sdx = xs[:, 1:] - xs[:, :-1]
+        sy1, sy2 = ys[:, :-1], ys[:, 1:]
+        sarea = 0.5 * sdx * (sy1 + sy2)
+        smoment = sdx * sdx * (sy2 + 0.5 * sy1) / 3.0 + xs[:, :-1] * sarea
+        gy1, gy2 = y[rr, kk], y[rr, kk + 1]
+        gdx = uk1 - uk
+        garea = 0.5 * gdx * (gy1 + gy2)
+        gmoment = gdx * gdx * (gy2 + 0.5 * gy1) / 3.0 + uk * garea
+        total_area = total_area + np.bincount(rr, weights=sarea.sum(axis=1) - garea, minlength=rows)
+        total_moment = total_moment + np.bincount(rr, weights=smoment.sum(axis=1) - gmoment, minlength=rows)
+
+    out = total_moment / np.maximum(total_area, np.finfo(float).eps)
+    # skfuzzy: sum of the upsampled output membership == 0 -> EmptyMembershipError -> undefined.
+    # A crossing at a cut c > 0 implies a grid point with membership >= c, so the grid decides.
+    out[~np.any(y > 0, axis=1)] = np.nan
+    return out
+
+
+def _upsampled(u: FloatArray, mfs: FloatArray, c: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """skfuzzy's upsampled universe per row (sorted, with duplicates) and the output mf on it.
+
+    Duplicates are kept (zero-width segments); callers that care mark them with
+    :func:`_dup_mask`. Shapes: (rows, P) with P = (U-1)(T+1)+1.
+    """
+    rows, t = c.shape
+    cross, xc = _crossings(u, mfs, c)
+    cand = np.where(cross, xc, -np.inf)                                  # (rows, T, U-1)
+    cand = np.sort(np.moveaxis(cand, 1, 2), axis=2)                      # (rows, U-1, T)
+    cand = np.where(np.isneginf(cand), u[:-1][None, :, None], cand)
+    grid = np.broadcast_to(u[:-1][None, :, None], (rows, u.size - 1, 1))
+    body = np.concatenate([grid, cand], axis=2).reshape(rows, -1)
+    xs = np.concatenate([body, np.full((rows, 1), u[-1])], axis=1)
+    ys = np.zeros_like(xs)
+    for i in range(t):
+        np.maximum(ys, np.minimum(c[:, i:i + 1], np.interp(xs, u, mfs[i])), out=ys)
+    return xs, ys
+
+
+def _dup_mask(xs: FloatArray) -> npt.NDArray[np.bool_]:
+    """True where a point repeats the previous one (what ``np.union1d`` would drop)."""
+    dup = np.zeros(xs.shape, dtype=bool)
+    dup[:, 1:] = xs[:, 1:] == xs[:, :-1]
+    return dup
+
+
+def _defuzz_dense(u: FloatArray, mfs: FloatArray, c: FloatArray, method: str) -> FloatArray:
+    xs, ys = _upsampled(u, mfs, c)
+    rows = xs.shape[0]
+    keep = ~_dup_mask(xs)
+    if method in ("mom", "som", "lom"):
+        ymax = np.max(np.where(keep, ys, -np.inf), axis=1, keepdims=True)
+        at_max = keep & (ys == ymax)
+        if method == "mom":
+            return np.sum(np.where(at_max, xs, 0.0), axis=1) / np.sum(at_max, axis=1)
+        if method == "som":
+            return np.min(np.where(at_max, xs, np.inf), axis=1)
+        return np.max(np.where(at_max, xs, -np.inf), axis=1)
+
+    # bisector, replicating skfuzzy.defuzzify.bisector on the de-duplicated grid.
+    x1, x2 = xs[:, :-1], xs[:, 1:]
+    y1, y2 = ys[:, :-1], ys[:, 1:]
+    width = x2 != x1                                          # zero-width: duplicates (absent in skfuzzy)
+    nondeg = width & ~((y1 == 0.0) & (y2 == 0.0))
+    area = np.where(nondeg, np.where(y1 == y2, (x2 - x1) * y1, 0.5 * (x2 - x1) * (y1 + y2)), 0.0)
+    cum = np.cumsum(area, axis=1)
+    accum = np.where(nondeg, cum, 0.0)                        # skfuzzy keeps 0 for degenerate segments
+    total = cum[:, -1]
+    out = np.full(rows, np.nan)
+    ok = np.sum(np.where(keep, ys, 0.0), axis=1) != 0          # skfuzzy: mfx.sum() == 0 -> empty
+    half = total / 2.0
+    hit = accum >= half[:, None]
+    hit &= nondeg
+    idx = np.argmax(hit, axis=1)
+    ok &= hit[np.arange(rows), idx]
+    # Previous segment in skfuzzy's (de-duplicated) order: the last segment before idx with width.
+    seg = np.arange(x1.shape[1])
+    last_width = np.maximum.accumulate(np.where(width, seg[None, :], -1), axis=1)
+    prev = np.where(idx > 0, last_width[np.arange(rows), np.maximum(idx - 1, 0)], -1)
+    sub_prev = np.where(prev >= 0, accum[np.arange(rows), np.maximum(prev, 0)], 0.0)
+    sub = half - sub_prev
+    a = np.arange(rows)
+    xa, xb, ya, yb = x1[a, idx], x2[a, idx], y1[a, idx], y2[a, idx]
+    d = xb - xa
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rect = sub / ya + xa
+        tri_up = xa + np.sqrt(2.0 * sub * d / yb)
+        tri_down = xb - np.sqrt(d * d - (2.0 * sub * d / ya))
+        m = (yb - ya) / d
+        trap = xa - (ya - np.sqrt(ya * ya + 2.0 * m * sub)) / m
+    val = np.where(ya == yb, rect, np.where((ya == 0.0) & (yb != 0.0), tri_up,
+                                            np.where((yb == 0.0) & (ya != 0.0), tri_down, trap)))
+    out[ok] = val[ok]
+    return out

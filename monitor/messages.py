@@ -1,0 +1,255 @@
+"""Sensor and command messages: the one set of types shared by estimators, logs and the daemon.
+
+Each message is a frozen dataclass with ``to_dict()`` / ``from_dict()``; the dict
+form is what travels as JSON over Zenoh and what the MCAP log stores. ``from_dict``
+validates everything (types, finiteness, array lengths) and raises
+:class:`MessageError` naming the field, so a bad payload is rejected, never half-used.
+
+Units: SI, angles in radians, times in seconds (``stamp_s``: sensor time, a float on
+the rover clock).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "MessageError",
+    "WheelStates",
+    "ImuSample",
+    "DriveCommand",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class MessageError(ValueError):
+    """A message is malformed: the text names the field."""
+
+
+def _stamp(d: Mapping[str, Any], what: str) -> float:
+    v = d.get("stamp_s")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+        raise MessageError(f"{what}.stamp_s: expected a finite time >= 0 s, got {v!r}")
+    return float(v)
+
+
+def _ids(d: Mapping[str, Any], key: str, what: str) -> tuple[str, ...]:
+    v = d.get(key)
+    if not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v):
+        raise MessageError(f"{what}.{key}: expected a non-empty list of strings")
+    if len(set(v)) != len(v):
+        raise MessageError(f"{what}.{key}: duplicate ids")
+    return tuple(v)
+
+
+def _vector(d: Mapping[str, Any], key: str, what: str, n: int, *, optional: bool = False) -> FloatArray | None:
+    v = d.get(key)
+    if v is None:
+        if optional:
+            return None
+        raise MessageError(f"{what}.{key}: missing")
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise MessageError(f"{what}.{key}: expected {n} numbers, got {v if not isinstance(v, list) else len(v)!r}")
+    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        raise MessageError(f"{what}.{key}: expected numbers")
+    a = np.asarray(v, dtype=np.float64)
+    if not np.all(np.isfinite(a)):
+        raise MessageError(f"{what}.{key}: non-finite value (NaN or inf)")
+    return a
+
+
+def _scalar(d: Mapping[str, Any], key: str, what: str, *, optional: bool = False) -> float | None:
+    v = d.get(key)
+    if v is None:
+        if optional:
+            return None
+        raise MessageError(f"{what}.{key}: missing")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise MessageError(f"{what}.{key}: expected a finite number, got {v!r}")
+    return float(v)
+
+
+def _finite(a: FloatArray | None, name: str) -> None:
+    if a is not None and not np.all(np.isfinite(a)):
+        raise MessageError(f"{name}: non-finite value (NaN or inf)")
+
+
+@dataclass(frozen=True, eq=False)
+class WheelStates:
+    """One synchronous sample of all wheels and drive motors.
+
+    Attributes
+    ----------
+    wheel_ids : ids of the wheels, in the order of the arrays below.
+    rate_rad_s : ndarray, shape (n_wheels,), wheel angular rate, or None.
+    counts : ndarray, shape (n_wheels,), cumulative encoder counts, or None.
+        At least one of ``rate_rad_s`` and ``counts`` is given; counts are turned
+        into rates by a constant-velocity Kalman filter per wheel.
+    steer_rad : ndarray, shape (n_wheels,), steering angle from body x, CCW positive.
+    motor_ids : ids of the drive motors, in the order of ``current_a``.
+    current_a : ndarray, shape (n_motors,), motor current magnitude, or None.
+    """
+
+    stamp_s: float
+    wheel_ids: tuple[str, ...]
+    steer_rad: FloatArray
+    rate_rad_s: FloatArray | None = None
+    counts: FloatArray | None = None
+    motor_ids: tuple[str, ...] = ()
+    current_a: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.wheel_ids)
+        if not math.isfinite(self.stamp_s) or self.stamp_s < 0:
+            raise MessageError(f"wheels.stamp_s: expected a finite time >= 0 s, got {self.stamp_s}")
+        if self.rate_rad_s is None and self.counts is None:
+            raise MessageError("wheels: needs rate_rad_s or counts")
+        for name in ("steer_rad", "rate_rad_s", "counts"):
+            a = getattr(self, name)
+            if a is not None:
+                if np.shape(a) != (n,):
+                    raise MessageError(f"wheels.{name}: expected {n} values (one per wheel), got shape {np.shape(a)}")
+                _finite(a, f"wheels.{name}")
+        if self.current_a is not None:
+            if np.shape(self.current_a) != (len(self.motor_ids),):
+                raise MessageError(f"wheels.current_a: expected {len(self.motor_ids)} values (one per motor), "
+                                   f"got shape {np.shape(self.current_a)}")
+            _finite(self.current_a, "wheels.current_a")
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"stamp_s": self.stamp_s, "wheel_ids": list(self.wheel_ids),
+                             "steer_rad": self.steer_rad.tolist()}
+        if self.rate_rad_s is not None:
+            d["rate_rad_s"] = self.rate_rad_s.tolist()
+        if self.counts is not None:
+            d["counts"] = self.counts.tolist()
+        if self.motor_ids:
+            d["motor_ids"] = list(self.motor_ids)
+        if self.current_a is not None:
+            d["current_a"] = self.current_a.tolist()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> WheelStates:
+        if not isinstance(d, Mapping):
+            raise MessageError("wheels: expected a JSON object")
+        stamp = _stamp(d, "wheels")
+        ids = _ids(d, "wheel_ids", "wheels")
+        n = len(ids)
+        motor_ids: tuple[str, ...] = _ids(d, "motor_ids", "wheels") if d.get("motor_ids") is not None else ()
+        steer = _vector(d, "steer_rad", "wheels", n, optional=True)
+        current = _vector(d, "current_a", "wheels", len(motor_ids), optional=True) if motor_ids else None
+        if d.get("current_a") is not None and not motor_ids:
+            raise MessageError("wheels.current_a: given without motor_ids")
+        return cls(
+            stamp_s=stamp,
+            wheel_ids=ids,
+            steer_rad=steer if steer is not None else np.zeros(n),
+            rate_rad_s=_vector(d, "rate_rad_s", "wheels", n, optional=True),
+            counts=_vector(d, "counts", "wheels", n, optional=True),
+            motor_ids=motor_ids,
+            current_a=current,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class ImuSample:
+    """Body IMU: gyro (rad/s), specific force (m/s^2, gravity included), attitude (rad).
+
+    Frame x forward, y left, z up: ``gyro_rad_s[2]`` is the yaw rate, CCW positive;
+    ``pitch_rad`` is positive nose-up (climbing), ``roll_rad`` positive left side up.
+    """
+
+    stamp_s: float
+    gyro_rad_s: FloatArray
+    accel_m_s2: FloatArray | None = None
+    roll_rad: float | None = None
+    pitch_rad: float | None = None
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.stamp_s) or self.stamp_s < 0:
+            raise MessageError(f"imu.stamp_s: expected a finite time >= 0 s, got {self.stamp_s}")
+        if np.shape(self.gyro_rad_s) != (3,):
+            raise MessageError(f"imu.gyro_rad_s: expected 3 values, got shape {np.shape(self.gyro_rad_s)}")
+        _finite(self.gyro_rad_s, "imu.gyro_rad_s")
+        if self.accel_m_s2 is not None:
+            if np.shape(self.accel_m_s2) != (3,):
+                raise MessageError(f"imu.accel_m_s2: expected 3 values, got shape {np.shape(self.accel_m_s2)}")
+            _finite(self.accel_m_s2, "imu.accel_m_s2")
+        for name in ("roll_rad", "pitch_rad"):
+            v = getattr(self, name)
+            if v is not None and (not math.isfinite(v) or abs(v) > math.pi):
+                raise MessageError(f"imu.{name}: expected a finite angle within +-pi rad, got {v}")
+
+    @property
+    def yaw_rate_rad_s(self) -> float:
+        return float(self.gyro_rad_s[2])
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"stamp_s": self.stamp_s, "gyro_rad_s": self.gyro_rad_s.tolist()}
+        if self.accel_m_s2 is not None:
+            d["accel_m_s2"] = self.accel_m_s2.tolist()
+        if self.roll_rad is not None:
+            d["roll_rad"] = self.roll_rad
+        if self.pitch_rad is not None:
+            d["pitch_rad"] = self.pitch_rad
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ImuSample:
+        if not isinstance(d, Mapping):
+            raise MessageError("imu: expected a JSON object")
+        gyro = _vector(d, "gyro_rad_s", "imu", 3)
+        assert gyro is not None
+        return cls(stamp_s=_stamp(d, "imu"), gyro_rad_s=gyro,
+                   accel_m_s2=_vector(d, "accel_m_s2", "imu", 3, optional=True),
+                   roll_rad=_scalar(d, "roll_rad", "imu", optional=True),
+                   pitch_rad=_scalar(d, "pitch_rad", "imu", optional=True))
+
+
+@dataclass(frozen=True)
+class DriveCommand:
+    """The drive command the rover's controller is executing (body frame)."""
+
+    stamp_s: float
+    speed_m_s: float
+    turn_rate_rad_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("stamp_s", "speed_m_s", "turn_rate_rad_s"):
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                raise MessageError(f"cmd.{name}: must be finite, got {v}")
+        if self.stamp_s < 0:
+            raise MessageError(f"cmd.stamp_s: expected a time >= 0 s, got {self.stamp_s}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"stamp_s": self.stamp_s, "speed_m_s": self.speed_m_s, "turn_rate_rad_s": self.turn_rate_rad_s}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> DriveCommand:
+        if not isinstance(d, Mapping):
+            raise MessageError("cmd: expected a JSON object")
+        speed = _scalar(d, "speed_m_s", "cmd")
+        turn = _scalar(d, "turn_rate_rad_s", "cmd", optional=True)
+        assert speed is not None
+        return cls(stamp_s=_stamp(d, "cmd"), speed_m_s=speed, turn_rate_rad_s=turn or 0.0)
+
+
+def as_float_array(values: Sequence[float] | FloatArray, name: str, n: int | None = None) -> FloatArray:
+    """Validated 1-D float array (finite; length ``n`` if given) for the pure APIs."""
+    a = np.asarray(values, dtype=np.float64)
+    if a.ndim != 1:
+        raise ValueError(f"{name}: expected a 1-D array, got shape {a.shape}")
+    if n is not None and a.shape[0] != n:
+        raise ValueError(f"{name}: expected {n} values, got {a.shape[0]}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: non-finite value (NaN or inf)")
+    return a
