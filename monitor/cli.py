@@ -21,16 +21,33 @@ __all__ = ["main", "build_parser", "CliError"]
 COMMAND_MODULES: tuple[str, ...] = (
     "monitor.demo",
     "monitor.indicators.cli",
+    "monitor.service.cli",
     "monitor.bench.cli",
     "monitor.sim.cli",
 )
+
+
+# Which module registers which command, so that ``slipmon <command>`` imports only that
+# module (start-up time matters for the daemon). tests/test_cli.py checks this against
+# what the modules really register; a command missing here still works (all modules load).
+COMMAND_INDEX: dict[str, str] = {
+    "demo": "monitor.demo",
+    "rover": "monitor.indicators.cli",
+    "run": "monitor.service.cli",
+    "status": "monitor.service.cli",
+    "record": "monitor.service.cli",
+    "replay": "monitor.service.cli",
+    "bench": "monitor.bench.cli",
+    "sim": "monitor.sim.cli",
+}
 
 
 class CliError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The CLI parser; with ``command``, only the module that provides it is imported."""
     parser = argparse.ArgumentParser(
         prog="slipmon",
         description="Rover wheel slip & sinkage monitor.",
@@ -38,13 +55,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"slipmon {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    module = COMMAND_INDEX.get(command) if command else None
+    for name in ([module] if module else COMMAND_MODULES):
         importlib.import_module(name).register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(command)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),

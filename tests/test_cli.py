@@ -48,3 +48,19 @@ def test_bench_fuzzy_small_run():
     assert rc == 0  # exit 0 only if compiled and skfuzzy agree to 1e-6
     rows = json.loads(buf.getvalue())
     assert {r["system"] for r in rows} == {"encoder (Table I)", "gyro (Table II)"}
+
+
+def test_command_index_matches_what_modules_register():
+    import argparse
+    import importlib
+
+    from monitor.cli import COMMAND_INDEX, COMMAND_MODULES
+
+    seen = {}
+    for m in COMMAND_MODULES:
+        p = argparse.ArgumentParser()
+        sub = p.add_subparsers()
+        importlib.import_module(m).register(sub)
+        for name in sub.choices:
+            seen[name] = m
+    assert seen == COMMAND_INDEX

@@ -126,6 +126,19 @@ class AwsMonitor:
         self._cmd: DriveCommand | None = None
         self._last_status: AwsStatus | None = None
 
+    def reset(self) -> None:
+        """Forget all inputs and filter state (a data source restarted); counters are kept."""
+        sm = self.rover.smoothing
+        self._rate_filter = WheelRateFilter(len(self.rover.wheels), sm.encoder_angle_var_rad2,
+                                            sm.encoder_accel_var_rad2_s4)
+        self._smoother = ConfidenceSmoother(sm.confidence_process_var_per_s, sm.confidence_measurement_var)
+        self._wheels = None
+        self._wheel_rates = self._wheel_steer = self._wheel_currents = None
+        self._rates_from_counts = False
+        self._imu = None
+        self._cmd = None
+        self._last_status = None
+
     # ------------------------------------------------------------------ inputs
 
     def _check_order(self, kind: str, stamp: float, last: float | None) -> bool:

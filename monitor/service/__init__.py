@@ -1,0 +1,1 @@
+"""The daemon and its tools: the only package that imports zenoh."""

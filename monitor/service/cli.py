@@ -1,0 +1,126 @@
+"""``slipmon run | status | record | replay``: the daemon and its client tools."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register"]
+
+
+def _zenoh_args(p: argparse.ArgumentParser, *, server: bool) -> None:
+    g = p.add_argument_group("zenoh")
+    if server:
+        g.add_argument("--mode", choices=["peer", "client", "router"], help="zenoh mode (default from config: peer)")
+        g.add_argument("--listen", action="append", metavar="ENDPOINT",
+                       help="listen endpoint, repeatable (default tcp/127.0.0.1:7447)")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="connect endpoint, repeatable" + ("" if server else " (default tcp/127.0.0.1:7447)"))
+    g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config file (endpoints above override)")
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("run", help="run the monitor daemon over Zenoh")
+    p.add_argument("--config", default=None, help="daemon TOML (default: built-in defaults = configs/daemon.toml)")
+    p.add_argument("--prefix", help="key expression prefix (default from config: rover)")
+    _zenoh_args(p, server=True)
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("status", help="query a running daemon's status")
+    p.add_argument("--prefix", default="rover")
+    p.add_argument("--part", help="only one part: aws, indicators, inputs, sinkage, contact, counters")
+    p.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for an answer (default 3)")
+    p.add_argument("--json", action="store_true")
+    _zenoh_args(p, server=False)
+    p.set_defaults(func=_cmd_status)
+
+    p = sub.add_parser("record", help="record Zenoh traffic to an MCAP log")
+    p.add_argument("keys", nargs="+", help="key expressions, e.g. 'rover/**'")
+    p.add_argument("-o", "--output", required=True, help="output .mcap")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--rover", default="fluffy", help="rover config stored in the log (default fluffy)")
+    p.add_argument("--soil", default="dry_sand", help="soil config stored in the log (default dry_sand)")
+    _zenoh_args(p, server=False)
+    p.set_defaults(func=_cmd_record)
+
+    p = sub.add_parser("replay", help="publish a log's sensor channels over Zenoh")
+    p.add_argument("log", help="an MCAP log")
+    p.add_argument("--rate", type=float, default=1.0, help="x real time; 'inf' = as fast as possible (default 1)")
+    p.add_argument("--prefix", default="rover")
+    _zenoh_args(p, server=False)
+    p.set_defaults(func=_cmd_replay)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from monitor.service.config import load_daemon_config
+    from monitor.service.runner import install_signal_handlers, run_daemon
+
+    cfg = load_daemon_config(args.config)
+    cfg = replace(cfg, zenoh=cfg.zenoh.with_overrides(args.mode, args.listen, args.connect, args.zenoh_config))
+    if args.prefix:
+        cfg = replace(cfg, prefix=args.prefix)
+    stop = threading.Event()
+    install_signal_handlers(stop)
+
+    def ready(d: Any) -> None:
+        print(f"slipmon daemon running: prefix {cfg.prefix}, rover {d.rover.name}, soil {d.soil.name}, "
+              f"listening on {', '.join(cfg.zenoh.listen) or '-'}", flush=True)
+
+    return run_daemon(cfg, stop, ready)
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    from monitor.service.runner import client_settings, query_status
+
+    try:
+        st = query_status(client_settings(args.connect, args.zenoh_config), args.prefix, args.part, args.timeout)
+    except TimeoutError as e:
+        print(f"slipmon status: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(st, indent=2))
+        return 0
+    aws = st.get("aws")
+    print(f"slipmon {st['version']} up {st['uptime_s']:.1f} s, rover {st.get('rover', '?')}")
+    if aws:
+        conf = "-" if aws["smoothed_confidence"] is None else f"{aws['smoothed_confidence']:.2f}"
+        print(f"  AWS: {aws['state']} (level {aws['level']}, confidence {conf}) {aws['reason']}")
+    for name, ind in (st.get("indicators") or {}).items():
+        c = "-" if ind["confidence"] is None else f"{ind['confidence']:.2f}"
+        print(f"  {name:<8} {ind['level']:<15} confidence {c:>5}  flag {ind['flag']}  {ind['reason']}")
+    for name, inp in (st.get("inputs") or {}).items():
+        age = "-" if inp["age_s"] is None else f"{inp['age_s']:.3f} s"
+        print(f"  input {name:<7} rate {inp['rate_hz']:7.2f} Hz  age {age:>9}  accepted {inp['accepted']}  "
+              f"rejected {sum(inp['rejected'].values())}  dropped {inp['dropped']}")
+    return 0
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from monitor.config import resolve_config_path
+    from monitor.service.runner import client_settings, install_signal_handlers, record
+
+    meta = {"rover_toml": Path(resolve_config_path(args.rover, "rovers")).read_text(),
+            "soil_toml": Path(resolve_config_path(args.soil, "soils")).read_text(),
+            "ground_truth": "none", "source": "slipmon record"}
+    stop = threading.Event()
+    install_signal_handlers(stop)
+    counts = record(client_settings(args.connect, args.zenoh_config), args.keys, args.output, stop,
+                    duration_s=args.duration, metadata=meta)
+    print(f"recorded {counts['recorded']} messages to {args.output} ({counts['not_json']} not JSON, skipped)")
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from monitor.service.runner import client_settings, install_signal_handlers, replay
+
+    stop = threading.Event()
+    install_signal_handlers(stop)
+    n = replay(client_settings(args.connect, args.zenoh_config), args.log, args.prefix, args.rate, stop)
+    print(f"replayed {n} messages from {args.log}")
+    return 0

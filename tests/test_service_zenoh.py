@@ -1,0 +1,192 @@
+"""Integration over real Zenoh sessions on 127.0.0.1 (multicast scouting off), in separate processes.
+
+Every test picks free loopback ports, so nothing collides with a daemon on 7447. Tests wait
+for a handshake (the status queryable answering, a publisher matching) instead of sleeping.
+"""
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from monitor.demo import free_port
+from monitor.messages import ImuSample, WheelStates
+from monitor.service.config import Keys, ZenohSettings
+from monitor.service.runner import client_settings, query_status, record
+from monitor.service.transport import zenoh_config
+
+zenoh = pytest.importorskip("zenoh")
+SLIPMON = [sys.executable, "-m", "monitor"]
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+def start_daemon(port, *extra):
+    proc = subprocess.Popen([*SLIPMON, "run", "--listen", f"tcp/127.0.0.1:{port}", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    line = proc.stdout.readline()
+    if "slipmon daemon running" not in line:
+        proc.kill()
+        _, err = proc.communicate()
+        raise AssertionError(f"daemon did not start: {line!r} {err[-2000:]}")
+    return proc
+
+
+def stop_daemon(proc, sig=signal.SIGTERM, timeout=10.0):
+    """Signal, wait at most ``timeout`` s, close the pipes; returns (rc, stderr)."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise
+    return proc.returncode, err
+
+
+@pytest.fixture()
+def daemon():
+    port = free_port()
+    proc = start_daemon(port)
+    yield port, proc
+    stop_daemon(proc)
+
+
+def wheels(rover_ids, motor_ids, t, rate=1.2):
+    n = len(rover_ids)
+    return json.dumps(WheelStates(stamp_s=t, wheel_ids=rover_ids, steer_rad=np.zeros(n), rate_rad_s=np.full(n, rate),
+                                  motor_ids=motor_ids, current_a=np.full(len(motor_ids), 0.05)).to_dict())
+
+
+def imu(t):
+    return json.dumps(ImuSample(stamp_s=t, gyro_rad_s=np.zeros(3), pitch_rad=0.0, roll_rad=0.0).to_dict())
+
+
+class Rover:
+    """A publisher process stand-in: its own session publishing wheel states and IMU."""
+
+    def __init__(self, port):
+        self.session = zenoh.open(zenoh_config(client_settings([f"tcp/127.0.0.1:{port}"])))
+        k = Keys("rover")
+        self.wheels = self.session.declare_publisher(k.wheels)
+        self.imu = self.session.declare_publisher(k.imu)
+        self.got: queue.Queue = queue.Queue()
+        self.sub = self.session.declare_subscriber(k.aws, lambda s: self.got.put(json.loads(s.payload.to_bytes())))
+        deadline = time.monotonic() + 10
+        while not self.wheels.matching_status.matching:
+            assert time.monotonic() < deadline, "daemon never subscribed"
+            time.sleep(0.01)
+
+    def drive_until(self, state, t0=1.0, max_steps=500, period=0.02):
+        from monitor.config import load_rover
+
+        r = load_rover("fluffy")
+        for i in range(max_steps):
+            t = t0 + i * period
+            self.imu.put(imu(t))
+            self.wheels.put(wheels(list(r.wheel_ids), list(r.motor_ids), t))
+            time.sleep(period / 4)
+            try:
+                while True:
+                    st = self.got.get_nowait()
+                    # only statuses computed from this drive's own stamps count
+                    if st["state"] == state and t0 <= st["stamp_s"] <= t0 + max_steps * period:
+                        return st
+            except queue.Empty:
+                pass
+        raise AssertionError(f"never saw state {state}")
+
+    def close(self):
+        self.session.close()
+
+
+def test_status_query_and_live_flags(daemon):
+    port, _ = daemon
+    settings = client_settings([f"tcp/127.0.0.1:{port}"])
+    st = query_status(settings, timeout_s=10)
+    assert st["rover"] == "fluffy" and st["aws"]["state"] == "UNKNOWN"  # no data yet: never "gripping"
+    rover = Rover(port)
+    try:
+        got = rover.drive_until("GRIPPING")
+        assert got["indicators"]["encoder"]["level"] == "OK"
+        part = query_status(settings, part="inputs", timeout_s=5)
+        assert part["inputs"]["wheels"]["accepted"] > 0 and set(part) == {"version", "uptime_s", "inputs"}
+    finally:
+        rover.close()
+
+
+def test_status_answers_a_client_we_did_not_write(daemon):
+    """zenoh-cli (PyPI) queries the status queryable."""
+    port, _ = daemon
+    query_status(client_settings([f"tcp/127.0.0.1:{port}"]), timeout_s=10)   # the daemon is up
+    cmd = [os.path.join(os.path.dirname(sys.executable), "zenoh"), "--mode", "peer",
+           "--connect", f"tcp/127.0.0.1:{port}", "--cfg", "listen/endpoints:[]",
+           "--cfg", "scouting/multicast/enabled:false", "get", "-s", "rover/slipmon/status?part=aws",
+           "--decoder", "text"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    reply = json.loads(out.stdout.strip().splitlines()[-1])
+    assert reply["aws"]["state"] in ("UNKNOWN", "GRIPPING", "SLIPPING") and "version" in reply
+
+
+def test_publisher_that_dies_and_restarts_is_picked_up(daemon):
+    port, _ = daemon
+    a = Rover(port)
+    a.drive_until("GRIPPING", t0=30.0)
+    a.close()                                  # the rover process dies
+    b = Rover(port)                            # and restarts, with its clock back at 0
+    try:
+        assert b.drive_until("GRIPPING", t0=0.0)["stamp_s"] < 30.0
+        st = query_status(client_settings([f"tcp/127.0.0.1:{port}"]), part="inputs", timeout_s=5)
+        assert st["inputs"]["wheels"]["restarts"] + st["inputs"]["imu"]["restarts"] >= 1
+    finally:
+        b.close()
+
+
+def test_sigint_and_sigterm_stop_the_daemon_within_2_s_twenty_times():
+    for i in range(20):
+        proc = start_daemon(free_port())
+        try:
+            rc, err = stop_daemon(proc, signal.SIGTERM if i % 2 == 0 else signal.SIGINT, timeout=2.0)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"run {i}: the daemon did not stop within 2 s") from None
+        assert rc == 0, err[-2000:]
+
+
+def test_record_loses_nothing_at_nominal_rate(tmp_path):
+    """A publisher at 100 Hz for 2 s; every message ends up in the log."""
+    from monitor.logs.io import LogReader
+
+    port = free_port()
+    listen = ZenohSettings(mode="peer", listen=(f"tcp/127.0.0.1:{port}",), multicast_scouting=False)
+    out = tmp_path / "rec.mcap"
+    stop, ready = threading.Event(), threading.Event()
+    counts: dict = {}
+    th = threading.Thread(target=lambda: counts.update(record(listen, ["rover/**"], out, stop,
+                                                              on_ready=ready.set)))
+    th.start()
+    assert ready.wait(10)
+    with zenoh.open(zenoh_config(client_settings([f"tcp/127.0.0.1:{port}"]))) as s:
+        pub = s.declare_publisher("rover/wheels")
+        deadline = time.monotonic() + 10
+        while not pub.matching_status.matching:
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        n = 200
+        for i in range(n):
+            pub.put(wheels(["a", "b"], ["a", "b"], 1.0 + 0.01 * i))
+            time.sleep(0.01)
+        pub.undeclare()
+    time.sleep(0.3)  # let the last samples cross the loopback link before stopping the recorder
+    stop.set()
+    th.join(20)
+    assert counts["recorded"] == n
+    topics = [t for t, _, _ in LogReader(out).raw_messages()]
+    assert topics.count("rover/wheels") == n
