@@ -31,8 +31,10 @@ array([0.17, 0.62])
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_left, bisect_right
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Union
 
 import numpy as np
@@ -45,6 +47,7 @@ IntArray = npt.NDArray[np.intp]
 ArrayOrScalar = Union[float, FloatArray]
 
 _CHUNK_ROWS = 8192  # rows per block: bounds the memory of the (rows x universe) work arrays
+_SMALL_ROWS = 4     # up to this many rows, the per-row Python path is faster than numpy's call overhead
 
 
 class FuzzyCompileError(ValueError):
@@ -61,6 +64,8 @@ class _Antecedent:
     lo: float
     hi: float
     term_mfs: dict[str, FloatArray]  # term label -> membership on universe
+    universe_list: list[float] = field(default_factory=list)
+    term_lists: dict[str, list[float]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,10 @@ class _Consequent:
     runs: tuple[tuple[tuple[int, int, bool], ...], ...]  # per term: monotone runs (start, end, rising)
     supports: tuple[tuple[int, int], ...]                 # per term: [lo, hi) of its non-zero samples
     weights: FloatArray                                   # (U, 2): trapezoid area / moment weights
+    universe_list: list[float] = field(default_factory=list)
+    term_lists: list[list[float]] = field(default_factory=list)
+    weight_lists: tuple[list[float], list[float]] = field(default_factory=lambda: ([], []))
+    run_lists: tuple[tuple[tuple[int, int, bool, list[float]], ...], ...] = ()  # runs with their (sorted) values
 
 
 # An expression node evaluates to membership arrays given the fuzzified terms.
@@ -84,6 +93,26 @@ _Expr = Callable[[Mapping[tuple[str, str], FloatArray]], FloatArray]
 class _Rule:
     expr: _Expr
     consequents: tuple[tuple[str, str, float], ...]  # (consequent label, term label, weight)
+    scalar_expr: Callable[[Mapping[tuple[str, str], float]], float] | None = None
+
+
+def _compile_scalar_expr(node: Any, agg: Any) -> Callable[[Mapping[tuple[str, str], float]], float]:
+    """The same antecedent on Python floats (min/max for the default fmin/fmax: identical values)."""
+    from skfuzzy.control.term import Term, TermAggregate
+
+    if isinstance(node, Term):
+        key = (node.parent.label, node.label)
+        return lambda mu: mu[key]
+    a = _compile_scalar_expr(node.term1, agg)
+    if node.kind == "not":
+        return lambda mu: 1.0 - a(mu)
+    b = _compile_scalar_expr(node.term2, agg)
+    f = agg.and_func if node.kind == "and" else agg.or_func
+    if f is np.fmin:
+        return lambda mu: min(a(mu), b(mu))
+    if f is np.fmax:
+        return lambda mu: max(a(mu), b(mu))
+    return lambda mu: float(f(a(mu), b(mu)))
 
 
 def _compile_expr(node: Any, agg: Any) -> _Expr:
@@ -131,9 +160,10 @@ class CompiledSystem:
                 raise FuzzyCompileError(f"antecedent {ant.label!r}: universe must be strictly increasing, >= 2 points")
             if not ant.terms:
                 raise FuzzyCompileError(f"antecedent {ant.label!r} has no terms")
+            mfs = {t.label: np.asarray(t.mf, dtype=np.float64).ravel() for t in ant.terms.values()}
             self._antecedents[ant.label] = _Antecedent(
-                label=ant.label, universe=uni, lo=float(uni.min()), hi=float(uni.max()),
-                term_mfs={t.label: np.asarray(t.mf, dtype=np.float64).ravel() for t in ant.terms.values()})
+                label=ant.label, universe=uni, lo=float(uni.min()), hi=float(uni.max()), term_mfs=mfs,
+                universe_list=uni.tolist(), term_lists={k: v.tolist() for k, v in mfs.items()})
         self._consequents: dict[str, _Consequent] = {}
         for con in system.consequents:
             uni = np.asarray(con.universe, dtype=np.float64).ravel()
@@ -151,13 +181,52 @@ class CompiledSystem:
                            for lb in labels),
                 supports=tuple(_support(np.asarray(con.terms[lb].mf, dtype=np.float64).ravel()) for lb in labels),
                 weights=np.stack(_trapezoid_weights(uni), axis=1))
+            con_c = self._consequents[con.label]
+            con_c.universe_list.extend(uni.tolist())
+            con_c.term_lists.extend(m.tolist() for m in con_c.term_mfs)
+            con_c.weight_lists[0].extend(con_c.weights[:, 0].tolist())
+            con_c.weight_lists[1].extend(con_c.weights[:, 1].tolist())
+            object.__setattr__(con_c, "run_lists", tuple(
+                tuple((s0, e0, rising, (con_c.term_lists[t][s0:e0 + 1] if rising
+                                        else con_c.term_lists[t][s0:e0 + 1][::-1]))
+                      for s0, e0, rising in con_c.runs[t]) for t in range(len(labels))))
         self._rules: list[_Rule] = []
         for rule in system.rules:
             expr = _compile_expr(rule.antecedent, rule._aggregation_methods)
             cons = tuple((wt.term.parent.label, wt.term.label, float(wt.weight)) for wt in rule.consequent)
-            self._rules.append(_Rule(expr=expr, consequents=cons))
+            self._rules.append(_Rule(expr=expr, consequents=cons,
+                                     scalar_expr=_compile_scalar_expr(rule.antecedent, rule._aggregation_methods)))
         if not self._rules:
             raise FuzzyCompileError("the control system has no rules")
+        # The per-row Python path reproduces the numpy path bit for bit (tested) for the default
+        # max accumulation and centroid; anything else always takes the numpy path.
+        from skfuzzy.control.antecedent_consequent import accumulation_max
+
+        self._scalar_ok = all(c.method == "centroid" and c.accumulate in (np.fmax, accumulation_max)
+                              for c in self._consequents.values())
+
+    def _evaluate_row(self, x: Mapping[str, float]) -> dict[str, float]:
+        """One input row in pure Python, with exactly the numpy path's arithmetic (small batches)."""
+        mu: dict[tuple[str, str], float] = {}
+        for lb, ant in self._antecedents.items():
+            v = min(max(x[lb], ant.lo), ant.hi)
+            for tl, mf in ant.term_lists.items():
+                mu[(lb, tl)] = _interp1(v, ant.universe_list, mf)
+        cuts: dict[tuple[str, str], float] = {}
+        for rule in self._rules:
+            firing = rule.scalar_expr(mu)  # type: ignore[misc]
+            for clabel, tlabel, weight in rule.consequents:
+                value = firing * weight
+                key = (clabel, tlabel)
+                cuts[key] = max(value, cuts[key]) if key in cuts else value
+        out: dict[str, float] = {}
+        for clabel, con in self._consequents.items():
+            present = [i for i, tl in enumerate(con.term_labels) if (clabel, tl) in cuts]
+            if not present:
+                out[clabel] = math.nan
+                continue
+            out[clabel] = _centroid_row(con, present, [cuts[(clabel, con.term_labels[i])] for i in present])
+        return out
 
     @property
     def input_labels(self) -> tuple[str, ...]:
@@ -199,6 +268,13 @@ class CompiledSystem:
     # ------------------------------------------------------------------ internals
 
     def _evaluate_block(self, inputs: Mapping[str, FloatArray]) -> dict[str, FloatArray]:
+        rows = next(iter(inputs.values())).shape[0]
+        if rows <= _SMALL_ROWS and self._scalar_ok:
+            out = {lb: np.empty(rows) for lb in self._consequents}
+            for r in range(rows):
+                for lb, v in self._evaluate_row({k: float(x[r]) for k, x in inputs.items()}).items():
+                    out[lb][r] = v
+            return out
         mu: dict[tuple[str, str], FloatArray] = {}
         for lb, ant in self._antecedents.items():
             x = np.clip(inputs[lb], ant.lo, ant.hi)
@@ -234,6 +310,87 @@ class CompiledSystem:
             else:
                 result[clabel] = _defuzz_dense(con.universe, mfs, c, con.method)
         return result
+
+
+def _interp1(x: float, xp: list[float], fp: list[float]) -> float:
+    """``np.interp`` for one point, same arithmetic (numpy's compiled_base interp)."""
+    if x <= xp[0]:
+        return fp[0]
+    if x >= xp[-1]:
+        return fp[-1]
+    j = bisect_right(xp, x) - 1
+    if xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
+
+
+def _centroid_row(con: _Consequent, present: list[int], c: list[float]) -> float:
+    """:func:`_centroid_fast` for one row in plain Python; identical operations and order."""
+    u = con.universe_list
+    ya = np.zeros(len(u))
+    for ci, i in zip(c, present, strict=True):
+        lo, hi = con.supports[i]
+        if hi > lo:
+            seg = ya[lo:hi]
+            np.maximum(seg, np.minimum(con.term_mfs[i, lo:hi], ci), out=seg)
+    if not ya.any():
+        return math.nan
+    total_area = float(np.cumsum(ya * con.weights[:, 0])[-1])
+    total_moment = float(np.cumsum(ya * con.weights[:, 1])[-1])
+    y = ya.tolist()
+    # crossings of positive cuts, grouped by segment
+    cells: dict[int, list[float]] = {}
+    for ci, i in zip(c, present, strict=True):
+        if not ci > 0.0:
+            continue
+        m = con.term_lists[i]
+        for s, e, rising, vals in con.run_lists[i]:
+            n = e - s + 1
+            cnt = bisect_left(vals, ci) if rising else n - bisect_left(vals, ci)
+            if 0 < cnt < n:
+                k = s + cnt - 1
+                m0 = m[k]
+                cells.setdefault(k, []).append(u[k] + (ci - m0) * (u[k + 1] - u[k]) / (m[k + 1] - m0))
+    d_area_sum = 0.0
+    d_moment_sum = 0.0
+    ntl = len(present)
+    for k in sorted(cells):
+        uk, uk1 = u[k], u[k + 1]
+        pts = sorted(cells[k])
+        xs = [uk, *pts, *([uk1] * (ntl - len(pts))), uk1]
+        ys = [0.0] * len(xs)
+        for ci, i in zip(c, present, strict=True):
+            m = con.term_lists[i]
+            a0 = m[k]
+            slope = (m[k + 1] - a0) / (uk1 - uk)
+            for p, xp in enumerate(xs):
+                v = a0 + (xp - uk) * slope
+                v = v if v < ci else ci
+                if v > ys[p]:
+                    ys[p] = v
+        ys[0] = y[k]
+        ys[-1] = y[k + 1]
+        sa = 0.0
+        sm = 0.0
+        for p in range(len(xs) - 1):
+            sdx = xs[p + 1] - xs[p]
+            sy1, sy2 = ys[p], ys[p + 1]
+            area = 0.5 * sdx * (sy1 + sy2)
+            sa += area
+            sm += sdx * sdx * (sy2 + 0.5 * sy1) / 3.0 + xs[p] * area
+        gy1, gy2 = y[k], y[k + 1]
+        gdx = uk1 - uk
+        garea = 0.5 * gdx * (gy1 + gy2)
+        gmoment = gdx * gdx * (gy2 + 0.5 * gy1) / 3.0 + uk * garea
+        d_area_sum += sa - garea
+        d_moment_sum += sm - gmoment
+    total_area = total_area + d_area_sum
+    total_moment = total_moment + d_moment_sum
+    return total_moment / max(total_area, _EPS)
+
+
+_EPS = float(np.finfo(float).eps)
 
 
 def compile_system(system: Any) -> CompiledSystem:

@@ -148,3 +148,20 @@ def test_a_row_gives_the_same_bits_alone_or_in_a_batch():
     batch = ev(x)["confidence"]
     single = np.array([ev({k: float(v[i]) for k, v in x.items()})["confidence"] for i in range(200)])
     np.testing.assert_array_equal(batch[:200], single)
+
+
+def test_small_batch_python_path_is_bit_identical_to_numpy_path():
+    """Up to _SMALL_ROWS rows take a pure-Python path (the daemon's case); it must give the same bits."""
+    rng = np.random.default_rng(11)
+    checked = 0
+    for _ in range(25):
+        system = random_system(rng, "centroid")
+        ev = compile_system(system)
+        assert ev._scalar_ok
+        x = {a.label: rng.uniform(a.universe.min() - 0.5, a.universe.max() + 0.5, 60) for a in system.antecedents}
+        batch = ev(x)["out"]                                   # numpy path
+        for i in range(60):
+            one = ev({k: float(v[i]) for k, v in x.items()})["out"]   # Python path
+            assert (np.isnan(one) and np.isnan(batch[i])) or one == batch[i]
+            checked += 1
+    assert checked == 1500

@@ -9,6 +9,7 @@ from typing import Any
 # name -> module exposing ``add_arguments(parser)`` and ``run(args) -> int``
 BENCHMARKS: dict[str, str] = {
     "fuzzy": "monitor.bench.fuzzy",
+    "daemon": "monitor.bench.daemon",
 }
 
 

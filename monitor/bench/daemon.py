@@ -1,0 +1,263 @@
+"""Daemon latency and load: wheel-state put -> AWS flag received, next to the bare Zenoh hop.
+
+Three processes on 127.0.0.1 (multicast scouting off, free ports):
+
+* the daemon (``slipmon run``);
+* a subscriber process that timestamps (CLOCK_MONOTONIC, shared by all processes) every
+  ``<prefix>/slipmon/aws`` sample and every ``bench/hop`` sample;
+* this process, the load generator: wheel states (6 wheels) at 100 Hz, IMU at 400 Hz,
+  optionally camera JPEGs and wheel-leg F/T + IMU, and at 100 Hz a ``bench/hop`` put that
+  goes straight to the subscriber: the baseline hop measured in the same run.
+
+Reported: p50/p99 of put -> receive for both paths and their ratio, the daemon's CPU use
+(from /proc, % of one core) and memory, drops and rejections from its status. ``--load 10``
+multiplies every rate (the stress run).
+
+    slipmon bench daemon --duration 20
+    slipmon bench daemon --duration 60 --load 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["add_arguments", "run", "main"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, default=20.0, help="seconds of load (default 20)")
+    p.add_argument("--load", type=float, default=1.0, help="rate multiplier (default 1 = nominal)")
+    p.add_argument("--cameras", type=int, default=0, help="camera streams at 15 Hz (needs VSE calibrations)")
+    p.add_argument("--legs", type=int, default=0, help="wheel-leg F/T 200 Hz + IMU 400 Hz streams")
+    p.add_argument("--json", action="store_true")
+
+
+def _proc_stat(pid: int) -> tuple[float, float]:
+    """(CPU seconds used, resident memory MiB) of a process, from /proc."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    ticks = os.sysconf("SC_CLK_TCK")
+    cpu = (int(fields[11]) + int(fields[12])) / ticks
+    rss = 0.0
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                rss = int(line.split()[1]) / 1024.0
+    return cpu, rss
+
+
+SUBSCRIBER = r"""
+import json, sys, time, zenoh
+from monitor.service.runner import client_settings
+from monitor.service.transport import zenoh_config
+port, prefix, hop_port = sys.argv[1], sys.argv[2], sys.argv[3]
+aws, hop = [], []
+def on_aws(s):
+    t = time.monotonic()
+    aws.append((json.loads(s.payload.to_bytes())["stamp_s"], t))
+def on_hop(s):
+    hop.append((int(s.payload.to_bytes()), time.monotonic()))
+settings = client_settings([f"tcp/127.0.0.1:{port}"])
+from dataclasses import replace
+settings = replace(settings, listen=(f"tcp/127.0.0.1:{hop_port}",))   # the load generator connects here directly
+with zenoh.open(zenoh_config(settings)) as z:
+    a = z.declare_subscriber(f"{prefix}/slipmon/aws", on_aws)
+    h = z.declare_subscriber("bench/hop", on_hop)
+    print("ready", flush=True)
+    sys.stdin.readline()
+    a.undeclare(); h.undeclare()
+print(json.dumps({"aws": aws, "hop": hop}), flush=True)
+"""
+
+
+def _camera_setup(n: int) -> tuple[list[str], list[bytes]]:
+    """Calibration files and JPEG frames for ``n`` cameras from the wheel-camera renderer."""
+    from monitor.config import config_dir
+
+    cams = sorted((config_dir() / "cameras").glob("*.toml"))
+    if not cams:
+        raise SystemExit("--cameras needs a calibration in configs/cameras/")
+    import cv2
+
+    from monitor.sinkage import load_calibration
+    from monitor.sim import wheel_camera
+
+    frames = []
+    for i in range(n):
+        calib = load_calibration(cams[i % len(cams)])
+        img = wheel_camera.render_frame(calib, sinkage_m=0.01, seed=i) if hasattr(wheel_camera, "render_frame") \
+            else np.full((480, 640), 128, np.uint8)
+        ok, buf = cv2.imencode(".jpg", img)
+        frames.append(buf.tobytes())
+    return [str(c) for c in cams[:n]], frames
+
+
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from monitor.config import load_rover
+    from monitor.demo import free_port
+    from monitor.messages import ImuSample, WheelStates
+    from monitor.service.runner import client_settings, query_status
+    from monitor.service.transport import zenoh_config
+
+    rover = load_rover("fluffy")
+    port = free_port()
+    prefix = "bench"
+    daemon_cfg = Path(os.environ.get("TMPDIR", "/tmp")) / f"slipmon-bench-{port}.toml"
+    cams, frames = _camera_setup(args.cameras) if args.cameras else ([], [])
+    wheel_ids = list(rover.wheel_ids)
+    lines = [f'prefix = "{prefix}"', 'rover = "fluffy"', 'soil = "dry_sand"', "[zenoh]",
+             f'listen = ["tcp/127.0.0.1:{port}"]', "[limits]", "queue_depth = 65536", "[cameras]"]
+    lines += [f'{wheel_ids[i]} = "{c}"' for i, c in enumerate(cams)]
+    if args.legs:
+        lines.insert(3, "legs = [" + ", ".join(f'"leg{i}"' for i in range(args.legs)) + "]")
+    daemon_cfg.write_text("\n".join(lines) + "\n")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    daemon = subprocess.Popen([sys.executable, "-m", "monitor", "run", "--config", str(daemon_cfg)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    sub = None
+    try:
+        if "running" not in daemon.stdout.readline():  # type: ignore[union-attr]
+            raise SystemExit(f"daemon did not start: {daemon.stderr.read()[-2000:]}")  # type: ignore[union-attr]
+        hop_port = free_port()
+        sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(port), prefix, str(hop_port)],
+                               stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, text=True, env=env)
+        assert sub.stdout is not None and sub.stdin is not None
+        if sub.stdout.readline().strip() != "ready":
+            raise SystemExit("subscriber did not start")
+        settings = client_settings([f"tcp/127.0.0.1:{port}"])
+        query_status(settings, prefix, timeout_s=20)
+        gen_settings = client_settings([f"tcp/127.0.0.1:{port}", f"tcp/127.0.0.1:{hop_port}"])
+        send_wheel: dict[float, float] = {}
+        send_hop: dict[int, float] = {}
+        with zenoh.open(zenoh_config(gen_settings)) as z:
+            pw = z.declare_publisher(f"{prefix}/wheels")
+            pi = z.declare_publisher(f"{prefix}/imu")
+            ph = z.declare_publisher("bench/hop")
+            pc = [z.declare_publisher(f"{prefix}/camera/{wheel_ids[i]}") for i in range(len(cams))]
+            pf = [(z.declare_publisher(f"{prefix}/leg/leg{i}/ft"), z.declare_publisher(f"{prefix}/leg/leg{i}/imu"))
+                  for i in range(args.legs)]
+            deadline = time.monotonic() + 20
+            while not (pw.matching_status.matching and ph.matching_status.matching):
+                if time.monotonic() > deadline:
+                    raise SystemExit("publishers never matched")
+                time.sleep(0.01)
+            time.sleep(0.5)  # routes settle (the first samples after declaring may be lost)
+            cpu0, _ = _proc_stat(daemon.pid)
+            t_start = time.monotonic()
+            # events: (period, kind); all rates scaled by --load
+            rates = {"wheels": 100.0, "imu": 400.0, "hop": 100.0, "camera": 15.0, "ft": 200.0, "legimu": 400.0}
+            nxt = {k: t_start for k in rates}
+            k_w = k_i = k_h = 0
+            rss_max = 0.0
+            n = len(wheel_ids)
+            rates_rad = np.full(n, 1.2)
+            while True:
+                now = time.monotonic()
+                if now - t_start >= args.duration:
+                    break
+                due = min(nxt, key=lambda k: nxt[k])
+                wait = nxt[due] - now
+                if wait > 0:
+                    time.sleep(min(wait, 0.01))
+                    continue
+                nxt[due] += 1.0 / (rates[due] * args.load)
+                stamp_now = time.monotonic() - t_start + 1.0
+                if due == "wheels":
+                    stamp = round(1.0 + k_w / (100.0 * args.load), 6)
+                    k_w += 1
+                    msg = WheelStates(stamp_s=stamp, wheel_ids=rover.wheel_ids, steer_rad=np.zeros(n),
+                                      rate_rad_s=rates_rad, motor_ids=rover.motor_ids,
+                                      current_a=np.full(n, 0.05)).to_dict()
+                    payload = json.dumps(msg)
+                    send_wheel[stamp] = time.monotonic()
+                    pw.put(payload)
+                elif due == "imu":
+                    stamp = 1.0 + k_i / (400.0 * args.load)
+                    k_i += 1
+                    pi.put(json.dumps(ImuSample(stamp_s=stamp, gyro_rad_s=np.zeros(3), pitch_rad=0.0,
+                                                roll_rad=0.0).to_dict()))
+                elif due == "hop":
+                    send_hop[k_h] = time.monotonic()
+                    ph.put(str(k_h))
+                    k_h += 1
+                elif due == "camera":
+                    for p, fr in zip(pc, frames, strict=True):
+                        p.put(fr, attachment=json.dumps({"stamp_s": stamp_now}))
+                elif due in ("ft", "legimu"):
+                    for ft, li in pf:
+                        if due == "ft":
+                            ft.put(json.dumps({"stamp_s": stamp_now, "force_n": [0.0, 0.0, 0.5],
+                                               "torque_nm": [0.0, 0.0, 0.0]}))
+                        else:
+                            li.put(json.dumps({"stamp_s": stamp_now, "gyro_rad_s": [0.0, 0.0, 0.0],
+                                               "accel_m_s2": [0.0, 0.0, 9.81]}))
+                if k_w % 100 == 0:
+                    rss_max = max(rss_max, _proc_stat(daemon.pid)[1])
+            elapsed = time.monotonic() - t_start
+            time.sleep(1.0)
+            cpu1, rss = _proc_stat(daemon.pid)
+            status = query_status(settings, prefix, timeout_s=10)
+        sub.stdin.write("\n")
+        sub.stdin.flush()
+        got = json.loads(sub.stdout.readline())
+    finally:
+        if sub is not None and sub.poll() is None:
+            sub.kill()
+        daemon.terminate()
+        daemon.communicate(timeout=10)
+        daemon_cfg.unlink(missing_ok=True)
+
+    def pct(x: list[float], q: float) -> float:
+        return float(np.percentile(np.array(x) * 1e3, q)) if x else math.nan
+
+    lat_aws = [t - send_wheel[round(s, 6)] for s, t in got["aws"] if round(s, 6) in send_wheel]
+    lat_hop = [t - send_hop[i] for i, t in got["hop"] if i in send_hop]
+    inputs = status["inputs"]
+    res = {
+        "duration_s": round(elapsed, 2), "load": args.load, "cameras": len(cams), "legs": args.legs,
+        "wheel_states_sent": len(send_wheel), "aws_received": len(lat_aws),
+        "aws_latency_ms": {"p50": pct(lat_aws, 50), "p99": pct(lat_aws, 99), "max": pct(lat_aws, 100)},
+        "bare_hop_ms": {"p50": pct(lat_hop, 50), "p99": pct(lat_hop, 99), "max": pct(lat_hop, 100)},
+        "daemon_cpu_percent_of_one_core": round(100.0 * (cpu1 - cpu0) / elapsed, 1),
+        "daemon_rss_mib": {"max_during": round(rss_max, 1), "end": round(rss, 1)},
+        "dropped": {k: v["dropped"] for k, v in inputs.items()},
+        "rejected": {k: sum(v["rejected"].values()) for k, v in inputs.items()},
+        "published": status["counters"]["published"], "errors": status["counters"]["errors"],
+    }
+    res["p50_ratio_vs_bare_hop"] = res["aws_latency_ms"]["p50"] / res["bare_hop_ms"]["p50"]
+    res["p99_ratio_vs_bare_hop"] = res["aws_latency_ms"]["p99"] / res["bare_hop_ms"]["p99"]
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        a, h = res["aws_latency_ms"], res["bare_hop_ms"]
+        print(f"load x{args.load:g}, {res['duration_s']} s, cameras {len(cams)}, legs {args.legs}")
+        print(f"  wheel put -> AWS received: p50 {a['p50']:.3f} ms  p99 {a['p99']:.3f} ms  max {a['max']:.2f} ms "
+              f"({res['aws_received']}/{res['wheel_states_sent']} received)")
+        print(f"  bare Zenoh hop:            p50 {h['p50']:.3f} ms  p99 {h['p99']:.3f} ms  "
+              f"(ratio p50 {res['p50_ratio_vs_bare_hop']:.1f}x, p99 {res['p99_ratio_vs_bare_hop']:.1f}x)")
+        print(f"  daemon CPU {res['daemon_cpu_percent_of_one_core']} % of one core, RSS max "
+              f"{res['daemon_rss_mib']['max_during']} MiB; dropped {res['dropped']}; rejected {res['rejected']}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m monitor.bench.daemon", description=__doc__)
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
