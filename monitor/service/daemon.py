@@ -398,7 +398,7 @@ class Daemon:
     # ------------------------------------------------------------------ heavy workers
 
     def _vse_worker(self) -> None:
-        from monitor.sinkage import estimate_from_bytes
+        import monitor.sinkage as sinkage
 
         while not self._stop.is_set():
             self._frame_event.wait(timeout=0.5)
@@ -407,7 +407,7 @@ class Daemon:
                 frames, self._frames = self._frames, {}
             for wheel, (payload, stamp, recv) in frames.items():
                 try:
-                    est = estimate_from_bytes(payload, self._vse[wheel].calib)
+                    est = sinkage.estimate_from_bytes(payload, self._vse[wheel].calib)
                     d = {"wheel": wheel, "stamp_s": stamp, **est.to_dict()}
                     text = json.dumps(d, allow_nan=False, default=float)
                     with self._lock:
@@ -442,8 +442,10 @@ class Daemon:
                         with self._lock:
                             self.stats["leg"].accepted += 1
                     except (ValueError, KeyError, TypeError) as e:
+                        why = ("not JSON" if isinstance(e, json.JSONDecodeError)
+                               else f"missing {e}" if isinstance(e, KeyError) else _reason(e))
                         with self._lock:
-                            self.stats["leg"].reject(_reason(e) if not isinstance(e, KeyError) else f"missing {e}")
+                            self.stats["leg"].reject(why)
                         self._rl.warning(f"leg-{leg}", "leg %s: rejected %s sample: %s", leg, what, e)
                         continue
                     for impact in seg.pop():
