@@ -24,6 +24,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "monitor.service.cli",
     "monitor.bench.cli",
     "monitor.sim.cli",
+    "monitor.sinkage.cli",
 )
 
 
@@ -39,6 +40,8 @@ COMMAND_INDEX: dict[str, str] = {
     "replay": "monitor.service.cli",
     "bench": "monitor.bench.cli",
     "sim": "monitor.sim.cli",
+    "sinkage": "monitor.sinkage.cli",
+    "evaluate-sinkage": "monitor.sinkage.cli",
 }
 
 

@@ -10,6 +10,7 @@ from typing import Any
 BENCHMARKS: dict[str, str] = {
     "fuzzy": "monitor.bench.fuzzy",
     "daemon": "monitor.bench.daemon",
+    "sinkage": "monitor.bench.sinkage",
 }
 
 

@@ -1,0 +1,768 @@
+"""Visual sinkage estimator (VSE), after Reina et al. 2006, Sec. III, and beyond it.
+
+The wheel's outer face carries thin black concentric rings on white. A calibrated
+camera sees it (obliquely). Soil hides the rings where it covers the face; the VSE
+finds the angles at which the soil line meets the rim and turns the entry angle
+into sinkage with ``z = R (1 - cos(theta_c))`` (paper eq. 5).
+
+Angle convention (documented in docs/sinkage.md): a wheel-plane angle ``theta`` is
+measured at the hub from the downward vertical (-y), positive towards +x (front).
+The point at radius r on line theta is ``(r sin(theta), -r cos(theta))``. The
+*entry* angle is the front contact (+x side for forward travel), the *exit* angle
+the rear contact, both reported as angles from the downward vertical, positive away
+from the bottom (entry towards +x, exit towards -x); ``travel_direction = -1``
+swaps the sides.
+
+Steps, all vectorised (OpenCV + numpy; no Python loop over pixels or lines):
+
+1. ROI: the annulus holding the rings, sampled along radial lines every
+   ``angular_step`` (0.25 deg default; paper 1 deg) by **one** ``cv2.remap`` whose map
+   (wheel-plane polar grid -> image pixel through the homography) is built once per
+   calibration. Each line holds, for every ring, a window one ring pitch wide.
+2. Filtering: a Gaussian across lines (along the rings) against noise, grains and
+   pebbles; rings are constant along that direction, soil texture is not.
+3. Per line, the paper's adaptive contrast ``C = (L_max - L_min) / 2`` (eq. 6).
+   *edges* method (the paper's): edges are counted with a Schmitt trigger of width C
+   (every counted edge has a contrast >= C); a line with the full count (2 per ring)
+   is "wheel", with fewer "soil"; the contact angle is the wheel/soil transition.
+   *rings* method (default, beyond the paper): each ring window is matched against the
+   ideal ring profile (normalised cross-correlation, immune to lighting gain and
+   shadows) and must show a contrast >= max(C/2, floor, noise); every ring then has
+   its own covered/visible transition angle, found by a least-error step fit along
+   the lines. Those transitions are points of the soil line in the wheel plane; the
+   outermost few are fitted with a straight line (total least squares, one outlier
+   pass) and intersected with the rim circle r = R, which gives the contact angles
+   to a fraction of the ring pitch instead of the paper's one-pitch resolution.
+4. Sinkage from the entry angle, a confidence in [0, 1] and a level with a reason.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from monitor.config import ConfigError
+from monitor.sinkage.calibration import SinkageCalibration, project_wheel_points
+from monitor.status import Level
+
+__all__ = [
+    "SinkageEstimate",
+    "SinkageAnalysis",
+    "VisualSinkageEstimator",
+    "estimate_sinkage",
+    "estimate_from_bytes",
+    "decode_image",
+]
+
+F32 = NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class SinkageEstimate:
+    """Result of one frame.
+
+    Attributes
+    ----------
+    level : Level
+        OK / WARN (usable, low confidence or one side only) / ERROR (no estimate).
+    reason : str
+        Why the level is not OK, or a short note; "" when all is well.
+    sinkage_m : float or None
+        z = R (1 - cos(entry_angle)), metres; None unless usable.
+    entry_angle_rad, exit_angle_rad : float or None
+        Contact angles from the downward vertical, radians (see module docstring);
+        exit is None when the rear contact was not found.
+    confidence : float
+        0 (no estimate) .. 1.
+    values : Mapping[str, float]
+        Diagnostics (contrast and noise in grey levels, rings used, the paper-method
+        angle, ...), for logs.
+    """
+
+    level: Level
+    reason: str
+    sinkage_m: float | None
+    entry_angle_rad: float | None
+    exit_angle_rad: float | None
+    confidence: float
+    values: Mapping[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def error(cls, reason: str, values: Mapping[str, float] | None = None) -> SinkageEstimate:
+        return cls(Level.ERROR, reason, None, None, None, 0.0, dict(values or {}))
+
+    def to_dict(self) -> dict[str, Any]:
+        def f(x: float | None) -> float | None:
+            return None if x is None or not math.isfinite(x) else float(x)
+
+        return {
+            "sinkage_m": f(self.sinkage_m),
+            "entry_angle_rad": f(self.entry_angle_rad),
+            "exit_angle_rad": f(self.exit_angle_rad),
+            "confidence": float(self.confidence),
+            "level": self.level.name,
+            "reason": self.reason,
+            "values": {k: f(v) for k, v in self.values.items()},
+        }
+
+
+@dataclass(frozen=True)
+class SinkageAnalysis:
+    """Intermediate results of one frame, for the debug image and tests.
+
+    ``theta_rad`` (N,) line angles; ``line_valid`` (N,) bool; ``line_class`` (N,) int8:
+    1 wheel (all rings seen), 0 soil (fewer), -1 not in the image; ``ring_visible``
+    (N, K) bool; ``transitions`` maps "front"/"rear" to an array (K,) of per-ring
+    transition angles (NaN where none); ``boundary_xy_m`` maps sides to the (M, 2)
+    wheel-plane points used in the rim fit.
+    """
+
+    theta_rad: NDArray[np.float64]
+    line_valid: NDArray[np.bool_]
+    line_class: NDArray[np.int8]
+    ring_visible: NDArray[np.bool_]
+    transitions: Mapping[str, NDArray[np.float64]]
+    boundary_xy_m: Mapping[str, NDArray[np.float64]]
+
+
+@dataclass(frozen=True)
+class _Side:
+    angle_rad: float | None
+    quality: float
+    n_rings: int
+    reason: str
+    paper_angle_rad: float | None
+    points: NDArray[np.float64]
+    transitions: NDArray[np.float64]
+
+
+class VisualSinkageEstimator:
+    """The VSE for one calibration. Construct once (it precomputes the sampling maps),
+    then call :meth:`estimate` per frame; the object holds no per-frame state.
+
+    Raises
+    ------
+    ConfigError
+        If the calibration puts the wheel's pattern outside the image or behind the
+        camera (the message says which).
+    """
+
+    def __init__(self, calib: SinkageCalibration) -> None:
+        self.calib = calib
+        s = calib.settings
+        rings = np.asarray(calib.ring_radii_m, dtype=np.float64)
+        self.n_rings = rings.size
+        w = calib.ring_width_m
+        # Half-width of each ring's window: half the smallest pitch, inside the rim margin.
+        half = min(calib.ring_pitch_m / 2.0, rings[0], calib.radius_m - rings[-1])
+        n = max(8, int(math.ceil(2.0 * half / s.radial_step_m)))
+        self.n_per_ring = n
+        offs = half * ((np.arange(n) + 0.5) * 2.0 / n - 1.0)  # (n,) window offsets, m
+        tmpl = (np.abs(offs) <= w / 2.0).astype(np.float64)
+        if tmpl.sum() < 1 or tmpl.sum() >= n:
+            raise ConfigError(
+                "pattern: rings too thin for the radial sampling; lower estimator.radial_step_m"
+            )
+        t = -(tmpl - tmpl.mean())  # dark ring -> positive correlation
+        self._tmpl = (t / np.linalg.norm(t)).astype(np.float32)  # (n,) unit, zero mean
+        self._tmpl_amp = float(1.0 / np.linalg.norm(t))  # amplitude (DN) per unit correlation * ||x||
+        radii = (rings[:, None] + offs[None, :]).reshape(-1)  # (K*n,) ascending
+        self.radii_m = radii
+        step = s.angular_step_rad
+        nl = int(round(s.max_angle_rad / step))
+        nl = min(nl, int(math.pi / step) - 1)
+        theta = np.arange(-nl, nl + 1, dtype=np.float64) * step  # (N,) analysed lines
+        # Reference lines on the upper half (soil-free), 4x coarser, covering the antipodes.
+        rstep = 4.0 * step
+        nr = int(math.ceil(s.max_angle_rad / rstep))
+        theta_ref = math.pi + np.arange(-nr, nr + 1, dtype=np.float64) * rstep
+        self.theta_rad = theta
+        self.theta_all = theta_all = np.concatenate([theta, theta_ref])
+        self.i0 = nl  # index of theta = 0 in theta_rad
+        self.n_lines = n_low = theta.size
+        self.n_all = theta_all.size
+        self._lower = slice(0, n_low)
+        self._antipode = n_low + np.clip(np.round(theta / rstep).astype(int) + nr, 0, theta_ref.size - 1)
+        xy = np.stack(
+            [np.sin(theta_all)[:, None] * radii[None, :], -np.cos(theta_all)[:, None] * radii[None, :]],
+            axis=-1,
+        )  # (N + Nref, K*n, 2)
+        uv, sd = project_wheel_points(calib.homography, xy)
+        sl = sd[:n_low]
+        if not np.all(np.isfinite(sl)) or not (np.all(sl > 0) or np.all(sl < 0)):
+            raise ConfigError(
+                "camera.homography: part of the wheel pattern maps behind the camera "
+                "(projective depth changes sign)"
+            )
+        sgn = 1.0 if np.all(sl > 0) else -1.0
+        wpx, hpx = calib.image_width_px, calib.image_height_px
+        with np.errstate(invalid="ignore"):
+            inside = (
+                (uv[..., 0] >= 0.5)
+                & (uv[..., 0] <= wpx - 1.5)
+                & (uv[..., 1] >= 0.5)
+                & (uv[..., 1] <= hpx - 1.5)
+                & np.isfinite(uv[..., 0])
+                & (sgn * sd > 0)
+            )
+        frac_in = float(inside[:n_low].mean())
+        if frac_in < 0.02:
+            raise ConfigError(
+                f"camera.homography: the calibration puts the wheel pattern outside the "
+                f"{wpx}x{hpx} image ({100 * frac_in:.1f}% of the ROI inside)"
+            )
+        low20 = np.abs(theta) <= math.radians(20.0)
+        if not inside[:n_low][low20].any():
+            raise ConfigError(
+                "camera.homography: the bottom of the wheel (|theta| <= 20 deg) is outside the image"
+            )
+        mx = np.where(inside, uv[..., 0], -10.0).astype(np.float32)
+        my = np.where(inside, uv[..., 1], -10.0).astype(np.float32)
+        self._map1, self._map2 = cv2.convertMaps(mx, my, cv2.CV_16SC2)
+        # Resolution: the ring pitch must span at least min_period_px pixels along the line.
+        with np.errstate(invalid="ignore"):
+            dpx = np.hypot(*np.moveaxis(np.diff(uv, axis=1), -1, 0)) / np.diff(radii)[None, :]
+        self.period_px = (
+            np.nan_to_num(np.nanmin(np.where(np.isfinite(dpx), dpx, np.nan), axis=1), nan=0.0)
+            * calib.ring_pitch_m
+        )  # (2M,)
+        resolved = self.period_px >= s.min_period_px
+        # Tangential filter; lines next to the frame edge are invalid as far as it reaches.
+        sig = s.smoothing_rad / step
+        self._krad = kr = max(1, int(math.ceil(3.0 * sig))) if sig > 0 else 0
+        if kr:
+            g = np.exp(-0.5 * (np.arange(-kr, kr + 1) / sig) ** 2)
+            self._kern: F32 | None = (g / g.sum()).astype(np.float32)
+        else:
+            self._kern = None
+        line_in: NDArray[np.bool_] = np.asarray(inside.all(axis=1), dtype=bool)
+        if kr:
+            lo_in = line_in[:n_low]
+            pad = np.convolve((~lo_in).astype(float), np.ones(2 * kr + 1), mode="same") > 0
+            line_in[:n_low] = lo_in & ~pad
+        ref_in = line_in[n_low:]
+        line_in[n_low:] = ref_in & ~(np.convolve((~ref_in).astype(float), np.ones(3), mode="same") > 0)
+        self._ref_kern = np.array([0.25, 0.5, 0.25], np.float32)
+        self.line_valid_all = line_in & resolved  # (N + Nref,)
+        self.line_valid = self.line_valid_all[:n_low]  # (N,)
+        if not self.line_valid[low20].any():
+            raise ConfigError(
+                "camera: the rings at the bottom of the wheel are not resolved in the image "
+                f"(ring pitch spans < {s.min_period_px:g} px)"
+            )
+        # Noise reduction by the tangential filter (white noise std factor).
+        self._noise_gain = (
+            float(np.sqrt(np.sum(self._kern.astype(np.float64) ** 2))) if self._kern is not None else 1.0
+        )
+
+    # ------------------------------------------------------------------ per frame
+
+    def _gray(self, image: Any) -> tuple[NDArray[np.uint8] | None, str]:
+        if not isinstance(image, np.ndarray):
+            return None, f"image must be a numpy array, got {type(image).__name__}"
+        if image.size == 0:
+            return None, "empty image"
+        if image.dtype == np.uint16:
+            return None, "16-bit image: the VSE takes 8-bit images (convert with a known gain first)"
+        if image.dtype != np.uint8:
+            return None, f"unsupported image dtype {image.dtype}; expected uint8"
+        if image.ndim == 3 and image.shape[2] == 1:
+            image = image[:, :, 0]
+        if image.ndim == 2 or (image.ndim == 3 and image.shape[2] in (3, 4)):
+            g = image  # colour is converted after the polar resampling (fewer pixels)
+        else:
+            shape = "x".join(str(d) for d in image.shape)
+            return None, f"unsupported image shape {shape}; expected HxW, HxWx1, HxWx3 (BGR) or HxWx4 (BGRA)"
+        h, w = g.shape[:2]
+        if (w, h) != (self.calib.image_width_px, self.calib.image_height_px):
+            return None, (
+                f"image is {w}x{h} but the calibration is for "
+                f"{self.calib.image_width_px}x{self.calib.image_height_px}"
+            )
+        return np.ascontiguousarray(g), ""
+
+    def estimate(self, image: Any, travel_direction: int = 1) -> SinkageEstimate:
+        """Estimate sinkage and contact angles from one image.
+
+        Parameters
+        ----------
+        image : ndarray, shape (H, W) or (H, W, 3|4), uint8
+            Grey or BGR(A) frame of the size in the calibration.
+        travel_direction : int
+            +1 when the wheel rolls towards +x (entry angle on the front side), -1 backwards.
+
+        Returns
+        -------
+        SinkageEstimate
+            Never raises for bad images: an ERROR estimate says what is wrong.
+        """
+        return self.analyse(image, travel_direction)[0]
+
+    def _paper_lines(
+        self, prof: F32, lmax: F32, lmin: F32, c_line: F32, floor: float, valid: NDArray[np.bool_]
+    ) -> NDArray[np.bool_]:
+        """Paper Sec. III-2: a line is "wheel" when it shows the expected 2K edges of contrast >= C."""
+        k = self.n_rings
+        hi = (lmax - 0.5 * c_line)[:, None]
+        lo = (lmin + 0.5 * c_line)[:, None]
+        state = np.where(prof >= hi, 1, np.where(prof <= lo, -1, 0)).astype(np.int8)
+        idx = np.where(state != 0, np.arange(state.shape[1])[None, :], 0)
+        np.maximum.accumulate(idx, axis=1, out=idx)
+        filled = np.take_along_axis(state, idx, axis=1)
+        edges = np.count_nonzero((filled[:, 1:] != filled[:, :-1]) & (filled[:, :-1] != 0), axis=1)
+        edges[c_line < floor] = 0
+        return np.asarray((edges >= 2 * k - 1) & valid, dtype=bool)
+
+    def analyse(
+        self, image: Any, travel_direction: int = 1, compare_paper: bool = False
+    ) -> tuple[SinkageEstimate, SinkageAnalysis | None]:
+        """Like :meth:`estimate`, also returning the intermediate :class:`SinkageAnalysis`.
+
+        ``compare_paper`` also runs the paper's edge-count classification (always run when
+        ``settings.method == "edges"``); its angles land in ``values`` (``paper_*``).
+        """
+        if travel_direction not in (1, -1):
+            return SinkageEstimate.error(f"travel_direction must be +1 or -1, got {travel_direction!r}"), None
+        gray, why = self._gray(image)
+        if gray is None:
+            return SinkageEstimate.error(why), None
+        s = self.calib.settings
+        k, n = self.n_rings, self.n_per_ring
+        raw = cv2.remap(gray, self._map1, self._map2, cv2.INTER_LINEAR)  # (N + Nref, K*n[, C]) uint8
+        if raw.ndim == 3:
+            raw = cv2.cvtColor(raw, cv2.COLOR_BGR2GRAY if raw.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+        valid_all = self.line_valid_all
+        valid = self.line_valid
+        nlow = self.n_lines
+        rlow = raw[:nlow]
+        # Noise: tangential differences of the raw samples (the rings are constant along lines),
+        # robust (median) via a histogram; ROI contrast from the 1st and 99th percentiles.
+        pair = valid[1:] & valid[:-1]
+        if not pair.any():
+            return SinkageEstimate.error("wheel out of frame: no complete radial line in the image"), None
+        dif = cv2.absdiff(rlow[1:], rlow[:-1])[pair]
+        noise_dn = float(1.4826 * _hist_quantile(dif, (0.5,))[0] / math.sqrt(2.0))
+        rv = rlow[valid]
+        p_lo, p_hi = _hist_quantile(rv, (0.01, 0.99))
+        roi_contrast = float(p_hi - p_lo)
+        ones = np.ones(1, np.float32)
+        if self._kern is not None:
+            prof = cv2.sepFilter2D(rlow, cv2.CV_32F, ones, self._kern, borderType=cv2.BORDER_REFLECT)
+        else:
+            prof = rlow.astype(np.float32)
+        pref = cv2.sepFilter2D(raw[nlow:], cv2.CV_32F, ones, self._ref_kern, borderType=cv2.BORDER_REFLECT)
+        prof_all = np.concatenate([prof, pref])
+        lmax_all = prof_all.max(axis=1)
+        lmin_all = prof_all.min(axis=1)
+        c_all = 0.5 * (lmax_all - lmin_all)  # paper eq. (6), per line
+        lmax, lmin, c_line = lmax_all[:nlow], lmin_all[:nlow], c_all[:nlow]
+        floor = max(s.min_contrast_dn, 4.0 * noise_dn * self._noise_gain * self._tmpl_amp)
+        vals: dict[str, float] = {
+            "contrast_dn": roi_contrast,
+            "noise_dn": noise_dn,
+            "contrast_floor_dn": floor,
+            "mean_level_dn": float(rv.mean()),
+        }
+        if roi_contrast < 2.0 * s.min_contrast_dn or p_hi < 3.0 * s.min_contrast_dn:
+            return SinkageEstimate.error(
+                f"image too dark or flat: ROI contrast {roi_contrast:.1f} grey levels", vals
+            ), None
+
+        # --- paper: Schmitt-trigger edge count with contrast C along each line
+        if s.method == "edges" or compare_paper:
+            wheel_line = self._paper_lines(np.asarray(prof, np.float32), lmax, lmin, c_line, floor, valid)
+        else:
+            wheel_line = None
+
+        # --- rings: matched filter per ring window, all round the wheel
+        win = prof_all.reshape(self.n_all, k, n)
+        wc = win - win.mean(axis=2, keepdims=True)
+        corr = wc @ self._tmpl  # (2M, K): <x - mean, t>
+        norm = np.sqrt(np.einsum("ijk,ijk->ij", wc, wc)) + 1e-6
+        ncc = corr / norm
+        amp = corr * self._tmpl_amp  # least-squares ring contrast, DN (gap - ring)
+        vis_all = (ncc >= s.match_threshold) & (amp >= np.maximum(floor, 0.25 * c_all)[:, None])
+        vis_all &= valid_all[:, None]
+        vis = vis_all[:nlow]
+        amp = amp[:nlow]
+        # Soil-free reference: where the opposite line (upper half) is in view but shows
+        # few rings (motion blur along that axis, glare, a rock), a hidden ring says nothing.
+        anti = self._antipode
+        ref_bad = valid_all[anti] & (vis_all[anti].mean(axis=1) < 0.5)
+        # A line with no ring visible at all carries no boundary (soil beyond the innermost
+        # ring, or rings unresolved / occluded): unknown rather than evidence of soil.
+        known = valid & ~ref_bad & vis.any(axis=1)
+        vals["lines_unknown_fraction"] = float(np.count_nonzero(valid & ref_bad) / max(1, valid.sum()))
+        n_valid = int(valid.sum())
+        frac_pattern = float(np.count_nonzero(vis.sum(axis=1) >= max(1, k // 2)) / max(1, n_valid))
+        vals["pattern_lines_fraction"] = frac_pattern
+        if frac_pattern < 0.05 or np.count_nonzero(vis[:, 0]) < 0.05 * n_valid:
+            p95 = float(np.percentile(amp[valid], 95))
+            vals["ring_contrast_p95_dn"] = p95
+            if p95 < 2.0 * floor and roi_contrast < 40.0:
+                return SinkageEstimate.error(
+                    f"image too dark: ring contrast {p95:.1f} grey levels below {2 * floor:.1f}", vals
+                ), None
+            return SinkageEstimate.error("pattern not found in the ROI (check the calibration)", vals), None
+
+        sides: dict[str, _Side] = {}
+        for name, sign in (("front", 1), ("rear", -1)):
+            sides[name] = self._side(sign, vis, wheel_line, valid, known, amp / floor)
+        entry_name, exit_name = ("front", "rear") if travel_direction == 1 else ("rear", "front")
+        en, ex = sides[entry_name], sides[exit_name]
+        vals.update(
+            {
+                "rings_entry": float(en.n_rings),
+                "rings_exit": float(ex.n_rings),
+                "quality_entry": en.quality,
+                "quality_exit": ex.quality,
+            }
+        )
+        if en.paper_angle_rad is not None:
+            vals["paper_entry_angle_rad"] = en.paper_angle_rad
+            vals["paper_sinkage_m"] = self.calib.radius_m * (1.0 - math.cos(en.paper_angle_rad))
+        if ex.paper_angle_rad is not None:
+            vals["paper_exit_angle_rad"] = ex.paper_angle_rad
+        analysis = SinkageAnalysis(
+            theta_rad=self.theta_rad,
+            line_valid=valid,
+            line_class=np.where(
+                valid, (wheel_line if wheel_line is not None else vis.all(axis=1)).astype(np.int8), -1
+            ).astype(np.int8),
+            ring_visible=vis,
+            transitions={nm: sd.transitions for nm, sd in sides.items()},
+            boundary_xy_m={nm: sd.points for nm, sd in sides.items()},
+        )
+        if s.method == "edges":
+            a_en, a_ex = en.paper_angle_rad, ex.paper_angle_rad
+        else:
+            a_en, a_ex = en.angle_rad, ex.angle_rad
+        r = self.calib.radius_m
+        no_soil = en.reason == "no soil" and ex.reason == "no soil"
+        if no_soil:
+            # Soil below the whole pattern: only an upper bound is observable.
+            zmax = r - (self.calib.ring_radii_m[-1] + 0.5 * self.calib.ring_width_m)
+            z = 0.5 * zmax
+            ang = math.acos(1.0 - z / r)
+            conf = 0.5 * min(1.0, frac_pattern / 0.5)
+            vals["sinkage_upper_bound_m"] = zmax
+            return SinkageEstimate(
+                Level.OK,
+                f"no soil over the pattern: sinkage below {zmax * 1e3:.1f} mm",
+                z,
+                ang,
+                ang,
+                conf,
+                vals,
+            ), analysis
+        if a_en is None:
+            why = en.reason if s.method == "rings" else "no wheel/soil line transition (edges method)"
+            return SinkageEstimate.error(f"entry contact not found: {why}", vals), analysis
+        z = r * (1.0 - math.cos(a_en))
+        contrast_term = min(1.0, max(0.0, (roi_contrast / floor - 2.0) / 6.0))
+        conf = en.quality * min(1.0, en.n_rings / 3.0) * contrast_term
+        if a_ex is None:
+            conf *= 0.7
+        conf = float(min(1.0, max(0.0, conf)))
+        reasons = []
+        level = Level.OK
+        if a_ex is None:
+            reasons.append(f"exit contact not found: {ex.reason}")
+            level = Level.WARN
+        if conf < 0.15:
+            vals["rejected_sinkage_m"] = float(z)
+            return SinkageEstimate.error(f"unreliable estimate (confidence {conf:.2f})", vals), analysis
+        if conf < 0.4:
+            reasons.append(f"low confidence {conf:.2f}")
+            level = Level.WARN
+        return SinkageEstimate(
+            level,
+            "; ".join(reasons),
+            float(z),
+            float(a_en),
+            None if a_ex is None else float(a_ex),
+            conf,
+            vals,
+        ), analysis
+
+    def _side(
+        self,
+        sign: int,
+        vis: NDArray[np.bool_],
+        wheel_line: NDArray[np.bool_] | None,
+        valid: NDArray[np.bool_],
+        known: NDArray[np.bool_],
+        snr: NDArray[np.float32],
+    ) -> _Side:
+        """Transitions and contact angle on one side (sign +1 front, -1 rear)."""
+        s = self.calib.settings
+        i0 = self.i0
+        if sign > 0:
+            v = vis[i0:]
+            sn = snr[i0:]
+            wl = None if wheel_line is None else wheel_line[i0:]
+            mp = valid[i0:]
+            m = known[i0:]
+            th = self.theta_rad[i0:]
+        else:
+            v = vis[i0::-1]
+            sn = snr[i0::-1]
+            wl = None if wheel_line is None else wheel_line[i0::-1]
+            mp = valid[i0::-1]
+            m = known[i0::-1]
+            th = -self.theta_rad[i0::-1]
+        mf = m.astype(np.float32)
+        nside = v.shape[0]
+        step = self.calib.settings.angular_step_rad
+        amax = min(nside, int(round(math.radians(45.0) / step)))
+        nmin = max(3, int(round(math.radians(2.0) / step)))
+        # Soil covers a line from the rim inwards: a ring counts as covered only where every
+        # ring outside it is hidden too; a hidden ring with a visible ring outside it is no
+        # evidence either way (noise, a pebble, dust) and gets no weight.
+        hidden = ~v
+        covered = np.logical_and.accumulate(hidden[:, ::-1], axis=1)[:, ::-1]
+        # Per ring: the covered interval [a, b) of lines that best explains covered/visible
+        # (maximum-sum interval of +1 covered / -1 visible), starting within 45 deg of the bottom.
+        g = (covered.astype(np.float32) - v.astype(np.float32)) * mf[:, None]
+        a_k, b_k, val_k = _best_interval(g, amax)
+        # Paper (edges): the same on the line classes (soil = fewer edges than expected).
+        paper = None
+        if wl is not None:
+            gl = ((1.0 - 2.0 * wl.astype(np.float32)) * mp.astype(np.float32))[:, None]
+            pa, pb, pv = _best_interval(gl, amax)
+            if pv[0] >= nmin and 0 < pb[0] < nside and self._edge_ok(mp, int(pb[0])):
+                paper = float(0.5 * (th[pb[0] - 1] + th[pb[0]]))
+        kk = self.n_rings
+        cols = np.arange(kk)
+        win = max(4, int(round(math.radians(8.0) / step)))
+        soil = val_k >= nmin
+        buried = soil & (b_k >= nside)
+        # Vectorised over rings: agreement with the step model in a window round each
+        # transition, the rings' detection margin just after it, the frame edge test.
+        z1 = np.zeros((1, kk), np.float32)
+        mk = m[:, None].astype(np.float32)
+        vm = v.astype(np.float32) * mk
+        c_vis = np.concatenate([z1, np.cumsum(vm, axis=0)])
+        c_hid = np.concatenate([z1, np.cumsum(covered.astype(np.float32) * mk, axis=0)])
+        c_snr = np.concatenate([z1, np.cumsum(np.minimum(sn, 4.0) * vm, axis=0)])
+        c_m = np.concatenate([[0.0], np.cumsum(m.astype(np.float32))])
+        bb = np.minimum(b_k, nside - 1)
+        lo = np.maximum(a_k, bb - win)
+        hi = np.minimum(nside, bb + win)
+        agree = (c_hid[bb, cols] - c_hid[lo, cols]) + (c_vis[hi, cols] - c_vis[bb, cols])
+        denom = np.maximum(1.0, (c_m[bb] - c_m[lo]) + (c_m[hi] - c_m[bb]))
+        nvis = c_vis[hi, cols] - c_vis[bb, cols]
+        snr_j = np.where(nvis > 0, (c_snr[hi, cols] - c_snr[bb, cols]) / np.maximum(nvis, 1.0), 0.0)
+        # Rings only just detectable after the transition make a weak one (lost contrast, not soil).
+        qual = agree / denom * np.clip((snr_j - 1.0) / 2.0, 0.0, 1.0)
+        kr = max(2, self._krad)
+        elo = np.maximum(0, b_k - kr)
+        ehi = b_k + kr
+        edge_ok = (ehi <= nside) & (
+            (c_m[np.minimum(ehi, nside)] - c_m[elo]) >= (np.minimum(ehi, nside) - elo)
+        )
+        good = soil & (b_k < nside) & (b_k > 0) & edge_ok & (qual >= 0.3)
+        trans = np.where(good, 0.5 * (th[np.maximum(bb - 1, 0)] + th[bb]), np.nan)
+        alo = np.maximum(0, a_k - kr)
+        ahi = a_k + kr
+        a_ok = (
+            (a_k > 0)
+            & (ahi <= nside)
+            & ((c_m[np.minimum(ahi, nside)] - c_m[alo]) >= (np.minimum(ahi, nside) - alo))
+        )
+        aa = np.clip(a_k, 1, nside - 1)
+        starts = np.where(good & a_ok, 0.5 * (th[aa - 1] + th[aa]), np.nan)
+        if not soil.any():
+            return _Side(None, 0.0, 0, "no soil", paper, np.zeros((0, 2)), trans)
+        use = np.flatnonzero(np.isfinite(trans))
+        if use.size == 0:
+            cand = soil & (b_k < nside) & (b_k > 0)
+            if buried.any() and not cand.any():
+                why = "soil covers the rings up to the largest line angle (wheel buried or out of range)"
+            elif np.any(cand & edge_ok):
+                why = "rings too faint or blurred at the contact (low light, blur or glare)"
+            elif cand.any():
+                why = "contact out of frame or among unresolved lines"
+            else:
+                why = "no consistent wheel/soil transition"
+            return _Side(None, 0.0, 0, why, paper, np.zeros((0, 2)), trans)
+        use = use[-s.fit_rings :]  # outermost covered rings
+        radii = np.asarray(self.calib.ring_radii_m)[use]
+        ang = trans[use]
+        pts = np.column_stack([sign * radii * np.sin(ang), -radii * np.cos(ang)])
+        if use.size < 3:
+            # A sliver of soil: the interval starts are points of the same soil line.
+            st = np.flatnonzero(np.isfinite(starts))
+            st = st[-s.fit_rings :]
+            if st.size:
+                rs = np.asarray(self.calib.ring_radii_m)[st]
+                pts = np.vstack(
+                    [pts, np.column_stack([sign * rs * np.sin(starts[st]), -rs * np.cos(starts[st])])]
+                )
+        angle, q_fit, pts_used = self._rim_intersection(pts, sign)
+        q = float(np.mean(qual[use])) * q_fit
+        return _Side(
+            angle,
+            q,
+            int(pts_used.shape[0]),
+            "" if angle is not None else "rim fit failed",
+            paper,
+            pts_used,
+            trans,
+        )
+
+    def _edge_ok(self, m: NDArray[np.bool_], i: int) -> bool:
+        """Lines around index i are all inside the image (the transition is not at the frame edge)."""
+        kr = max(2, self._krad)
+        lo, hi = max(0, i - kr), i + kr
+        return hi <= m.size and bool(m[lo:hi].all())
+
+    def _rim_intersection(
+        self, pts: NDArray[np.float64], sign: int
+    ) -> tuple[float | None, float, NDArray[np.float64]]:
+        """Fit a line to soil-boundary points (wheel plane) and intersect it with r = R.
+
+        Total least squares (principal axis of the points, closed form), one pass of
+        outlier rejection; the contact is the intersection furthest towards this side.
+        Falls back to flat soil through the outermost point when the fit is unusable.
+        """
+        r = self.calib.radius_m
+        pitch = self.calib.ring_pitch_m
+        pl = [(float(x), float(y)) for x, y in pts]
+
+        def flat(
+            p: tuple[float, float], q: float, used: list[tuple[float, float]]
+        ) -> tuple[float, float, NDArray[np.float64]]:
+            return math.acos(min(1.0, max(-1.0, -p[1] / r))), q, np.array(used)
+
+        if len(pl) == 1:
+            return flat(pl[0], 0.6, pl)
+        used = pl
+        for _ in range(2):
+            n = len(used)
+            cx = sum(p[0] for p in used) / n
+            cy = sum(p[1] for p in used) / n
+            sxx = sum((p[0] - cx) ** 2 for p in used)
+            syy = sum((p[1] - cy) ** 2 for p in used)
+            sxy = sum((p[0] - cx) * (p[1] - cy) for p in used)
+            phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)  # principal axis
+            dx, dy = math.cos(phi), math.sin(phi)
+            res = [-(p[0] - cx) * dy + (p[1] - cy) * dx for p in used]
+            if n >= 4:
+                med = sorted(res)[n // 2]
+                mad = sorted(abs(v - med) for v in res)[n // 2]
+                lim = max(3.0 * 1.4826 * mad, 0.25 * pitch)
+                keep = [p for p, v in zip(used, res, strict=True) if abs(v) <= lim]
+                if 3 <= len(keep) < n:
+                    used = keep
+                    continue
+            break
+        rms = math.sqrt(sum(v * v for v in res) / len(res))
+        q_fit = math.exp(-((rms / (0.5 * pitch)) ** 2))
+        outer = max(used, key=lambda p: math.hypot(*p))
+        b = cx * dx + cy * dy
+        disc = b * b - (cx * cx + cy * cy - r * r)
+        if disc < 0:
+            return flat(outer, 0.5 * q_fit, used)
+        sq = math.sqrt(disc)
+        cands = [(cx + t * dx, cy + t * dy) for t in (-b - sq, -b + sq)]
+        p = max(cands, key=lambda c: math.atan2(sign * c[0], -c[1]))
+        near = min(used, key=lambda u: math.hypot(u[0] - p[0], u[1] - p[1]))
+        if math.hypot(p[0] - near[0], p[1] - near[1]) > 4.0 * (r - math.hypot(*near)) + 2.0 * pitch:
+            return flat(outer, 0.5 * q_fit, used)
+        ang = math.atan2(sign * p[0], -p[1])
+        angs = [math.atan2(sign * u[0], -u[1]) for u in used]
+        if ang > max(angs) + math.radians(15.0) or ang < min(angs) - math.radians(15.0):
+            return flat(outer, 0.5 * q_fit, used)
+        return float(ang), q_fit, np.array(used)
+
+
+def _hist_quantile(a: NDArray[np.uint8], qs: tuple[float, ...]) -> list[float]:
+    """Quantiles of uint8 data via one 256-bin histogram (exact for integer data)."""
+    h = cv2.calcHist([np.ascontiguousarray(a).reshape(-1, 1)], [0], None, [256], [0, 256]).ravel()
+    c = np.cumsum(h)
+    return [float(np.searchsorted(c, q * c[-1])) for q in qs]
+
+
+def _best_interval(
+    g: NDArray[np.float32], amax: int
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float32]]:
+    """Per column of ``g`` (N, K), the interval [a, b) with the largest sum, a <= amax.
+
+    Returns ``a`` (K,), ``b`` (K,) and the sum (K,). Vectorised prefix-sum form of
+    the maximum-subarray problem.
+    """
+    n, k = g.shape
+    p = np.concatenate([np.zeros((1, k), np.float32), np.cumsum(g, axis=0)])  # (N+1, K)
+    cm = np.minimum.accumulate(p, axis=0)
+    lim_idx = np.minimum(np.arange(n + 1), amax)
+    val = p - cm[lim_idx]
+    b = np.argmax(val, axis=0)
+    vbest = val[b, np.arange(k)]
+    lim = np.minimum(b, amax)
+    pm = np.where(np.arange(n + 1)[:, None] <= lim[None, :], p, np.inf)
+    a = np.argmin(pm, axis=0)
+    return a, b, vbest
+
+
+@lru_cache(maxsize=16)
+def _cached(calib: SinkageCalibration) -> VisualSinkageEstimator:
+    return VisualSinkageEstimator(calib)
+
+
+def estimate_sinkage(image: Any, calib: SinkageCalibration, travel_direction: int = 1) -> SinkageEstimate:
+    """Function form of :meth:`VisualSinkageEstimator.estimate` (the estimator is cached per calibration).
+
+    A calibration that puts the wheel outside the image gives an ERROR estimate, as does
+    anything that is not a :class:`SinkageCalibration`; OpenCV or numeric failures on odd
+    input are caught and reported as ERROR too (the daemon must never die on a frame).
+    """
+    if not isinstance(calib, SinkageCalibration):
+        return SinkageEstimate.error(f"calib must be a SinkageCalibration, got {type(calib).__name__}")
+    try:
+        est = _cached(calib)
+    except ConfigError as e:
+        return SinkageEstimate.error(f"bad calibration: {e}")
+    try:
+        return est.estimate(image, travel_direction)
+    except (cv2.error, ValueError, FloatingPointError, MemoryError) as e:
+        return SinkageEstimate.error(f"estimation failed on this frame: {type(e).__name__}: {str(e)[:160]}")
+
+
+def decode_image(payload: bytes | bytearray | memoryview) -> tuple[NDArray[Any] | None, str]:
+    """Decode a PNG/JPEG payload as stored (no EXIF rotation, bit depth kept).
+
+    Returns ``(image, "")`` or ``(None, reason)``; never raises on corrupt data.
+    """
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        return None, f"payload must be bytes, got {type(payload).__name__}"
+    if len(payload) == 0:
+        return None, "empty payload"
+    buf = np.frombuffer(payload, dtype=np.uint8)
+    try:
+        img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    except cv2.error as e:
+        return None, f"cannot decode image: {str(e).strip().splitlines()[-1][:120]}"
+    if img is None:
+        return None, "cannot decode image (not a PNG/JPEG, or truncated)"
+    return np.asarray(img), ""
+
+
+def estimate_from_bytes(
+    payload: bytes | bytearray | memoryview, calib: SinkageCalibration, travel_direction: int = 1
+) -> SinkageEstimate:
+    """Decode an encoded frame (PNG/JPEG bytes, e.g. a Zenoh payload) and estimate.
+
+    Never raises on corrupt or unsupported data: returns an ERROR estimate with a reason.
+    """
+    img, why = decode_image(payload)
+    if img is None:
+        return SinkageEstimate.error(why)
+    return estimate_sinkage(img, calib, travel_direction)

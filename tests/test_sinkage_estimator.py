@@ -1,0 +1,240 @@
+"""Visual sinkage estimator: accuracy on a small rendered set, forms agree, invariants, bad input."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from monitor.config import ConfigError
+from monitor.sim.wheel_camera import (
+    CONDITIONS,
+    random_scene,
+    render_wheel_image,
+    scene_calibration,
+)
+from monitor.sinkage import (
+    SinkageCalibration,
+    VisualSinkageEstimator,
+    estimate_from_bytes,
+    estimate_sinkage,
+)
+from monitor.status import Level
+
+
+@pytest.fixture(scope="module")
+def rendered_set():
+    """24 images: every (lighting, rocks, blur) cell once, random geometry/pose/soil (seeded)."""
+    rng = np.random.default_rng(20261212)
+    out = []
+    for lt in CONDITIONS["lighting"]:
+        for rk in CONDITIONS["rocks"]:
+            for bl in CONDITIONS["blur"]:
+                sc = random_scene(rng, lighting=lt, rocks=rk, blur=bl)
+                out.append((sc, render_wheel_image(sc), scene_calibration(sc)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def clean():
+    rng = np.random.default_rng(7)
+    sc = random_scene(rng, lighting=1.0, rocks="none", blur="sharp", geometry="paper")
+    sc = replace(sc, imaging=replace(sc.imaging, body_shadow=False, jpeg_quality=None))
+    return sc, render_wheel_image(sc), scene_calibration(sc)
+
+
+def test_accuracy_on_rendered_set(rendered_set):
+    errs, paper, levels = [], [], []
+    for sc, img, cal in rendered_set:
+        e, _ = VisualSinkageEstimator(cal).analyse(img, compare_paper=True)
+        levels.append(e.level)
+        r = sc.wheel.radius_m
+        if e.level.usable:
+            assert e.sinkage_m is not None and e.entry_angle_rad is not None
+            assert e.sinkage_m == pytest.approx(r * (1 - math.cos(e.entry_angle_rad)), rel=1e-12)
+            errs.append(100 * abs(e.sinkage_m - sc.sinkage_m) / r)
+        if "paper_sinkage_m" in e.values:
+            paper.append(100 * abs(e.values["paper_sinkage_m"] - sc.sinkage_m) / r)
+    usable = len(errs) / len(rendered_set)
+    # Targets (issue 4): mean <= 3 % R, worst <= 8 % R on the frames the estimator accepts;
+    # the estimator may refuse (ERROR) the frames it cannot read, but not most of them.
+    assert usable >= 0.6, f"only {usable:.0%} usable: {levels}"
+    assert np.mean(errs) <= 3.0, errs
+    assert np.max(errs) <= 8.0, errs
+    # and it must beat the paper's edge-count method on the same frames
+    assert np.mean(errs) < np.mean(paper)
+
+
+def test_clean_image_close_to_truth_both_methods(clean):
+    sc, img, cal = clean
+    r = sc.wheel.radius_m
+    e = VisualSinkageEstimator(cal).estimate(img)
+    assert e.level is Level.OK, e.reason
+    assert abs(e.sinkage_m - sc.sinkage_m) / r < 0.02
+    assert abs(e.entry_angle_rad - sc.soil.entry_angle_rad) < math.radians(3)
+    assert e.exit_angle_rad is not None and abs(e.exit_angle_rad - sc.soil.exit_angle_rad) < math.radians(6)
+    assert 0.5 <= e.confidence <= 1.0
+    p = VisualSinkageEstimator(cal.with_settings(method="edges")).estimate(img)
+    assert p.level.usable
+    assert abs(p.sinkage_m - sc.sinkage_m) / r < 0.10  # the paper's resolution: about one ring pitch
+
+
+def test_forms_agree_and_reverse_swaps_sides(clean):
+    sc, img, cal = clean
+    est = VisualSinkageEstimator(cal)
+    a = est.estimate(img)
+    b = estimate_sinkage(img, cal)
+    ok, png = cv2.imencode(".png", img)
+    c = estimate_from_bytes(png.tobytes(), cal)
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    d = est.estimate(gray)
+    assert a == b == c
+    assert d.sinkage_m == pytest.approx(a.sinkage_m, abs=2e-4)
+    rev = est.estimate(img, travel_direction=-1)
+    assert rev.entry_angle_rad == pytest.approx(a.exit_angle_rad)
+    assert rev.exit_angle_rad == pytest.approx(a.entry_angle_rad)
+
+
+def test_precision_tracks_truth_across_sinkage(clean):
+    """Same camera and light, sinkage swept: the estimate follows the truth monotonically."""
+    sc, _, cal = clean
+    est = VisualSinkageEstimator(cal)
+    r = sc.wheel.radius_m
+    got = []
+    for z_rel in (0.08, 0.16, 0.24, 0.32):
+        t1 = math.acos(1 - z_rel)
+        s2 = replace(
+            sc, soil=replace(sc.soil, entry_angle_rad=t1, exit_angle_rad=0.5 * t1, heap_height_m=0.0)
+        )
+        e = est.estimate(render_wheel_image(s2))
+        assert e.level.usable, e.reason
+        got.append(e.sinkage_m / r)
+        assert abs(e.sinkage_m / r - z_rel) < 0.03
+    assert np.all(np.diff(got) > 0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), kind=st.sampled_from(["noise", "flat", "stripes", "blocks"]))
+def test_never_raises_and_outputs_are_physical(clean, seed, kind):
+    _, img, cal = clean
+    rng = np.random.default_rng(seed)
+    h, w = img.shape[:2]
+    if kind == "noise":
+        x = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    elif kind == "flat":
+        x = np.full((h, w), int(rng.integers(0, 256)), np.uint8)
+    elif kind == "stripes":
+        x = ((np.arange(w)[None, :] // int(rng.integers(1, 9))) % 2 * 255).astype(np.uint8).repeat(h, 0)
+    else:
+        x = img.copy()
+        for _ in range(int(rng.integers(1, 6))):
+            u, v = int(rng.integers(0, w - 60)), int(rng.integers(0, h - 60))
+            x[v : v + 60, u : u + 60] = rng.integers(0, 256)
+    e = VisualSinkageEstimator(cal).estimate(x)
+    assert isinstance(e.level, Level)
+    if e.level.usable:
+        assert 0.0 <= e.sinkage_m <= cal.radius_m
+        assert 0.0 <= e.confidence <= 1.0
+        assert e.sinkage_m == pytest.approx(cal.radius_m * (1 - math.cos(e.entry_angle_rad)))
+    else:
+        assert e.sinkage_m is None and e.reason
+
+
+def test_dark_and_blank_frames_are_errors(clean):
+    _, img, cal = clean
+    est = VisualSinkageEstimator(cal)
+    dark = est.estimate(np.zeros(img.shape, np.uint8))
+    assert dark.level is Level.ERROR and "dark" in dark.reason
+    white = est.estimate(np.full(img.shape[:2], 200, np.uint8))
+    assert white.level is Level.ERROR and ("dark" in white.reason or "flat" in white.reason)
+    noise = est.estimate(np.random.default_rng(1).integers(0, 256, img.shape[:2], dtype=np.uint8))
+    assert noise.level is Level.ERROR
+
+
+def _png(a: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", a)
+    assert ok
+    return buf.tobytes()
+
+
+def test_bad_payloads_give_error_with_reason(clean):
+    _, img, cal = clean
+    good = _png(img)
+    cases = {
+        "empty": b"",
+        "truncated": good[: len(good) // 3],
+        "garbage": b"this is not an image" * 10,
+        "16-bit": _png(img[:, :, 0].astype(np.uint16) * 257),
+        "wrong size": _png(img[:100, :100]),
+        "not bytes": "hello",
+    }
+    for name, payload in cases.items():
+        e = estimate_from_bytes(payload, cal)  # type: ignore[arg-type]
+        assert e.level is Level.ERROR, name
+        assert e.reason and e.sinkage_m is None and e.confidence == 0.0, name
+    assert "16-bit" in estimate_from_bytes(cases["16-bit"], cal).reason
+    assert "calibration is for 640x480" in estimate_from_bytes(cases["wrong size"], cal).reason
+    jpg = cv2.imencode(".jpg", img)[1].tobytes()
+    assert estimate_from_bytes(jpg[: len(jpg) // 2], cal).level in (Level.ERROR, Level.OK, Level.WARN)
+
+
+@pytest.mark.parametrize(
+    "arr, words",
+    [
+        (np.zeros((480, 640, 2), np.uint8), "shape"),
+        (np.zeros((480, 640, 5), np.uint8), "shape"),
+        (np.zeros((480, 640), np.float64), "dtype"),
+        (np.zeros((480, 640), np.uint16), "16-bit"),
+        (np.zeros((0, 0), np.uint8), "empty"),
+        ([[1, 2], [3, 4]], "numpy array"),
+    ],
+)
+def test_bad_arrays(clean, arr, words):
+    e = estimate_sinkage(arr, clean[2])
+    assert e.level is Level.ERROR and words in e.reason
+
+
+def test_function_form_rejects_non_calibration_and_odd_strides(clean):
+    _, img, cal = clean
+    e = estimate_sinkage(img, None)  # type: ignore[arg-type]
+    assert e.level is Level.ERROR and "SinkageCalibration" in e.reason
+    flipped = estimate_sinkage(img[:, ::-1], cal)  # negative strides: handled, judged as a picture
+    assert isinstance(flipped.level, Level)
+    ro = img.copy()
+    ro.setflags(write=False)
+    assert estimate_sinkage(ro, cal) == estimate_sinkage(img, cal)
+
+
+def test_calibration_outside_image_or_behind_camera(clean):
+    _, img, cal = clean
+    far = SinkageCalibration(
+        radius_m=cal.radius_m,
+        ring_radii_m=cal.ring_radii_m,
+        ring_width_m=cal.ring_width_m,
+        homography=((1000.0, 0.0, 5000.0), (0.0, -1000.0, 5000.0), (0.0, 0.0, 1.0)),
+        image_width_px=640,
+        image_height_px=480,
+    )
+    with pytest.raises(ConfigError, match="outside"):
+        VisualSinkageEstimator(far)
+    e = estimate_sinkage(img, far)
+    assert e.level is Level.ERROR and "outside" in e.reason
+    behind = replace(far, homography=((1000.0, 0.0, 320.0), (0.0, -1000.0, 240.0), (0.0, 20.0, 0.5)))
+    with pytest.raises(ConfigError, match="behind the camera"):
+        VisualSinkageEstimator(behind)
+    with pytest.raises(ConfigError, match="singular"):
+        replace(far, homography=((1.0, 2.0, 3.0), (2.0, 4.0, 6.0), (0.0, 0.0, 1.0)))
+
+
+def test_to_dict_is_json_ready(clean):
+    import json
+
+    e = estimate_sinkage(clean[1], clean[2])
+    d = json.loads(json.dumps(e.to_dict()))
+    assert set(d) >= {"sinkage_m", "entry_angle_rad", "exit_angle_rad", "confidence", "level", "reason"}
+    assert d["level"] == e.level.name
