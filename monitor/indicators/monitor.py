@@ -327,7 +327,7 @@ class AwsMonitor:
                     out[i]["current"] = IndicatorStatus.unusable("current", Level.STALE, s.currents_reason, s.stamp_s)
         return out
 
-    def _fuse(self, stamp_s: float, statuses: dict[str, IndicatorStatus]) -> AwsStatus:
+    def _fuse(self, stamp_s: float, statuses: dict[str, IndicatorStatus], smooth: bool = True) -> AwsStatus:
         applicable = [s for s in statuses.values() if s.level is not Level.NOT_APPLICABLE]
         usable = [s for s in applicable if s.level.usable]
         level = worst_level(s.level for s in statuses.values())
@@ -344,10 +344,11 @@ class AwsMonitor:
             reason = "; ".join(bad) if bad else "no applicable indicator"
         if flag is None:
             confidence = smoothed = None
-            self._smoother.reset()
+            if smooth:
+                self._smoother.reset()
         else:
             confidence = max(float(s.confidence) for s in usable if s.confidence is not None)
-            smoothed = self._smoother.update(stamp_s, confidence)
+            smoothed = self._smoother.update(stamp_s, confidence) if smooth else confidence
         return AwsStatus(stamp_s=stamp_s, state=state, flag=flag, confidence=confidence,
                          smoothed_confidence=smoothed, level=level, indicators=statuses, reason=reason)
 
@@ -359,6 +360,16 @@ class AwsMonitor:
         status = self._fuse(now_s, self._indicator_statuses([snap])[0])
         self._last_status = status
         return status
+
+    def peek(self, now_s: float) -> AwsStatus:
+        """The status at ``now_s`` without changing any state (no smoothing step).
+
+        For a watchdog that reports between samples: the sequence of :meth:`evaluate`
+        results stays exactly what a replay of the same messages gives.
+        """
+        if not math.isfinite(now_s):
+            raise ValueError("now_s: must be finite")
+        return self._fuse(now_s, self._indicator_statuses([self._snapshot(now_s)])[0], smooth=False)
 
     @property
     def last_status(self) -> AwsStatus | None:

@@ -184,7 +184,7 @@ class Daemon:
 
     def start(self) -> None:
         k, t = self.keys, self.transport
-        self._last_status = self.monitor.evaluate(0.0)   # UNKNOWN until data arrives, never empty
+        self._last_status = self.monitor.peek(0.0)   # UNKNOWN until data arrives, never empty
         self._pub["aws"] = t.publisher(k.aws)
         if self.config.publish_indicators:
             for name in ("encoder", "gyro", "current"):
@@ -376,10 +376,12 @@ class Daemon:
         if not due or now - self._last_watchdog_wall < period:
             return
         self._last_watchdog_wall = now
+        # peek: report STALE/UNKNOWN without touching the monitor's state, so that the stream of
+        # per-sample statuses stays exactly what `slipmon evaluate` computes from the same data
         if self._clock_offset is None:
-            status = self.monitor.evaluate(0.0)
+            status = self.monitor.peek(0.0)
         else:
-            status = self.monitor.evaluate(max(now - self._clock_offset, 0.0))
+            status = self.monitor.peek(max(now - self._clock_offset, 0.0))
         self._publish_status(status)
 
     def _publish_status(self, status: AwsStatus) -> None:
