@@ -18,6 +18,7 @@ import socket
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any, TextIO
 
 __all__ = ["register", "run_demo", "free_port"]
@@ -25,8 +26,9 @@ __all__ = ["register", "run_demo", "free_port"]
 
 def register(sub: Any) -> None:
     p = sub.add_parser("demo", help="daemon + simulated rover over Zenoh on loopback, printing live AWS flags")
-    p.add_argument("--scenario", default="slope", choices=["slope"],
-                   help="simulated drive (default: slope: 2 m flat, then a sandy slope)")
+    p.add_argument("--scenario", default="builtin",
+                   help="'builtin' (default: a compact drive, 2 m flat then a sandy slope, --slope-deg) or a "
+                        "world-simulator scenario from configs/scenarios (e.g. slope_12deg, mounds, gi_turn_strings)")
     p.add_argument("--rover", default="fluffy", help="rover config name or path (default: fluffy)")
     p.add_argument("--soil", default="dry_sand", help="soil config name or path (default: dry_sand)")
     p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default: 60)")
@@ -45,7 +47,7 @@ def _cmd(args: argparse.Namespace) -> int:
     if not args.speedup > 0:
         raise ValueError("--speedup: must be > 0")
     return run_demo(rover=args.rover, soil=args.soil, duration_s=args.duration, slope_deg=args.slope_deg,
-                    speed_m_s=args.speed, seed=args.seed, speedup=args.speedup)
+                    speed_m_s=args.speed, seed=args.seed, speedup=args.speedup, scenario=args.scenario)
 
 
 def free_port() -> int:
@@ -66,21 +68,82 @@ def _fmt(status: dict[str, Any]) -> str:
     return f"{status['state']:<8} conf {'  -  ' if c is None else f'{c:4.2f}'}  " + "  ".join(parts)
 
 
-def run_demo(rover: str = "fluffy", soil: str = "dry_sand", duration_s: float = 60.0, slope_deg: float = 12.0,
-             speed_m_s: float = 0.06, seed: int = 1, speedup: float = 10.0, out: TextIO = sys.stdout,
-             min_gap_s: float = 0.5, heartbeat_s: float = 5.0) -> int:
-    import zenoh
+@dataclass(frozen=True)
+class _Truth:
+    aws: bool
+    slope_rad: float
+    slip: float
 
+
+def _builtin_drive(rover: str, soil: str, duration_s: float, slope_deg: float, speed_m_s: float,
+                   seed: int) -> tuple[str, str, str, list[tuple[str, float, dict[str, Any]]], dict[float, _Truth]]:
     from monitor.config import load_rover, load_soil
-    from monitor.service.config import DaemonConfig, Keys, ZenohSettings
-    from monitor.service.runner import client_settings, query_status, run_daemon
-    from monitor.service.transport import zenoh_config
     from monitor.sim.simple_drive import SimpleDrive, simulate_simple_drive
 
     rc, sc = load_rover(rover), load_soil(soil)
     samples = simulate_simple_drive(rc, sc, SimpleDrive(speed_m_s=speed_m_s, slope_rad=math.radians(slope_deg),
                                                         duration_s=duration_s, seed=seed))
-    truth = {round(s.stamp_s, 6): s for s in samples}
+    msgs: list[tuple[str, float, dict[str, Any]]] = []
+    truth: dict[float, _Truth] = {}
+    for smp in samples:
+        msgs.extend(("imu", m.stamp_s, m.to_dict()) for m in smp.imu)
+        if smp.cmd is not None:
+            msgs.append(("cmd", smp.cmd.stamp_s, smp.cmd.to_dict()))
+        msgs.append(("wheels", smp.stamp_s, smp.wheels.to_dict()))
+        truth[round(smp.stamp_s, 6)] = _Truth(smp.truth_aws, smp.slope_rad, smp.true_slip)
+    desc = (f"built-in drive: {rc.name} on {sc.name} at {speed_m_s * 100:.0f} cm/s, 2 m flat then a "
+            f"{slope_deg:g} deg slope, {duration_s:g} s")
+    return desc, str(rover), str(soil), msgs, truth
+
+
+def _world_drive(name: str, duration_s: float,
+                 seed: int | None) -> tuple[str, str, str, list[tuple[str, float, dict[str, Any]]], dict[float, _Truth]]:
+    import dataclasses
+
+    from monitor.sim.scenario import load_scenario
+    from monitor.sim.world import simulate
+
+    sc = load_scenario(name)
+    if seed is not None:
+        sc = dataclasses.replace(sc, seed=seed)
+    run = simulate(sc)
+    msgs: list[tuple[str, float, dict[str, Any]]] = []
+    truth: dict[float, _Truth] = {}
+    pending: dict[float, dict[str, Any]] = {}
+    for topic, stamp, d in run.messages():
+        if stamp > duration_s:
+            break
+        tail = topic.rsplit("/", 1)[-1]
+        if topic.startswith("truth/"):
+            pending.setdefault(round(stamp, 6), {})[tail] = d
+            continue
+        msgs.append((tail, stamp, d))
+    for t, parts in pending.items():
+        slips = parts.get("wheels", {}).get("slip", [0.0])
+        truth[t] = _Truth(bool(parts.get("aws", {}).get("aws", False)), float(parts.get("pose", {}).get("pitch_rad", 0.0)),
+                          float(sum(slips) / max(len(slips), 1)))
+    rover_toml, soil_toml = _config_files(sc)
+    return f"world scenario {sc.name}: {sc.description}", rover_toml, soil_toml, msgs, truth
+
+
+def _config_files(sc: Any) -> tuple[str, str]:
+    """Paths of the scenario's rover and soil configs (shipped names resolve as usual)."""
+    return sc.rover.name, sc.soil.name
+
+
+def run_demo(rover: str = "fluffy", soil: str = "dry_sand", duration_s: float = 60.0, slope_deg: float = 12.0,
+             speed_m_s: float = 0.06, seed: int = 1, speedup: float = 10.0, out: TextIO = sys.stdout,
+             min_gap_s: float = 0.5, heartbeat_s: float = 5.0, scenario: str = "builtin") -> int:
+    import zenoh
+
+    from monitor.service.config import DaemonConfig, Keys, ZenohSettings
+    from monitor.service.runner import client_settings, query_status, run_daemon
+    from monitor.service.transport import zenoh_config
+
+    if scenario == "builtin":
+        desc, rover, soil, msgs, truth = _builtin_drive(rover, soil, duration_s, slope_deg, speed_m_s, seed)
+    else:
+        desc, rover, soil, msgs, truth = _world_drive(scenario, duration_s, None)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     cfg = DaemonConfig(rover=rover, soil=soil,
@@ -99,8 +162,7 @@ def run_demo(rover: str = "fluffy", soil: str = "dry_sand", duration_s: float = 
 
     th = threading.Thread(target=daemon_thread, name="slipmon-daemon")
     th.start()
-    print(f"slipmon demo: daemon on {endpoint}; simulated {rc.name} on {sc.name} at {speed_m_s * 100:.0f} cm/s, "
-          f"2 m flat then a {slope_deg:g} deg slope, {duration_s:g} s at {speedup:g}x real time", file=out)
+    print(f"slipmon demo: daemon on {endpoint}; {desc}; {speedup:g}x real time", file=out)
     print("  (* = indicator flags AWS; state = OR of the flags; truth from the simulator)", file=out, flush=True)
     received: queue.Queue[bytes] = queue.Queue()
     hits = truth_n = fp = neg_n = 0
@@ -130,31 +192,29 @@ def run_demo(rover: str = "fluffy", soil: str = "dry_sand", duration_s: float = 
                     sample = truth.get(round(st["stamp_s"], 6))
                     if sample is None:
                         continue
-                    key = (st["state"], tuple(i["flag"] for i in st["indicators"].values()), sample.truth_aws)
+                    key = (st["state"], tuple(i["flag"] for i in st["indicators"].values()), sample.aws)
                     changed = key != last_key and st["stamp_s"] - last_print >= min_gap_s
                     if changed or st["stamp_s"] - last_print >= heartbeat_s:
                         print(f"t={st['stamp_s']:6.2f} s  slope {math.degrees(sample.slope_rad):4.1f} deg  "
-                              f"slip {sample.true_slip:4.2f}  truth {'AWS ' if sample.truth_aws else 'grip'}  | "
+                              f"slip {sample.slip:4.2f}  truth {'AWS ' if sample.aws else 'grip'}  | "
                               f"{_fmt(st)}", file=out, flush=True)
                         last_key, last_print = key, st["stamp_s"]
                     if st["flag"] is not None:
-                        if sample.truth_aws:
+                        if sample.aws:
                             truth_n += 1
                             hits += bool(st["flag"])
                         else:
                             neg_n += 1
                             fp += bool(st["flag"])
 
-            for s in samples:
-                wait = s.stamp_s / speedup - (time.monotonic() - t0)
+            t_first = msgs[0][1] if msgs else 0.0
+            for kind, stamp, d in msgs:
+                wait = (stamp - t_first) / speedup - (time.monotonic() - t0)
                 if wait > 0:
                     time.sleep(wait)
-                for imu in s.imu:
-                    pubs["imu"].put(json.dumps(imu.to_dict()))
-                if s.cmd is not None:
-                    pubs["cmd"].put(json.dumps(s.cmd.to_dict()))
-                pubs["wheels"].put(json.dumps(s.wheels.to_dict()))
-                drain()
+                pubs[kind].put(json.dumps(d))
+                if kind == "wheels":
+                    drain()
             end = time.monotonic() + 1.0
             while time.monotonic() < end:
                 drain()
