@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 __all__ = [
     "ConfigError",
@@ -441,7 +442,7 @@ def _current_cfg(d: Any, where: str, motor_ids: set[str]) -> CurrentIndicatorCon
         if not isinstance(imax, dict):
             raise ConfigError(f"{where}.max_traction_current_a: expected a table motor_id = amps")
         imax_map = {}
-        for k, v in imax.items():
+        for k in imax:
             if k not in motor_ids:
                 raise ConfigError(f"{where}.max_traction_current_a: unknown motor id {k!r}")
             imax_map[k] = _num(imax, k, f"{where}.max_traction_current_a", minimum=0.0, strict_min=True)

@@ -35,7 +35,7 @@ import math
 from bisect import bisect_left, bisect_right
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -44,7 +44,7 @@ __all__ = ["compile_system", "CompiledSystem", "FuzzyCompileError"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
-ArrayOrScalar = Union[float, FloatArray]
+ArrayOrScalar = float | FloatArray
 
 _CHUNK_ROWS = 8192  # rows per block: bounds the memory of the (rows x universe) work arrays
 _SMALL_ROWS = 4     # up to this many rows, the per-row Python path is faster than numpy's call overhead
@@ -98,7 +98,7 @@ class _Rule:
 
 def _compile_scalar_expr(node: Any, agg: Any) -> Callable[[Mapping[tuple[str, str], float]], float]:
     """The same antecedent on Python floats (min/max for the default fmin/fmax: identical values)."""
-    from skfuzzy.control.term import Term, TermAggregate
+    from skfuzzy.control.term import Term
 
     if isinstance(node, Term):
         key = (node.parent.label, node.label)

@@ -63,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
         sim = ctrl.ControlSystemSimulation(system, cache=False)
         n_ref = args.reference
 
-        def reference(sim: Any = sim, x: dict[str, Any] = x, n_ref: int = n_ref) -> list[float]:
+        def reference(sim: Any = sim, x: dict[str, Any] = x, n_ref: int = n_ref,
+                      labels: tuple[str, ...] = labels) -> list[float]:
             out = []
             for i in range(n_ref):
                 for lb in labels:
@@ -78,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
         t_batch = _best(lambda evaluate=evaluate, x=x: evaluate(x), args.repeat) / args.batch
         n_scalar = min(2000, args.batch)
 
-        def scalar(evaluate: Any = evaluate, x: dict[str, Any] = x, n: int = n_scalar) -> None:
+        def scalar(evaluate: Any = evaluate, x: dict[str, Any] = x, n: int = n_scalar,
+                   labels: tuple[str, ...] = labels) -> None:
             for i in range(n):
                 evaluate({lb: float(x[lb][i]) for lb in labels})
 

@@ -431,7 +431,7 @@ class Daemon:
                     with self._lock:
                         if not q:
                             break
-                        what, payload, recv = q.popleft()
+                        what, payload, _recv = q.popleft()
                     try:
                         d = json.loads(payload)
                         t = float(d["stamp_s"])

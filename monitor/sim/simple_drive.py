@@ -123,8 +123,8 @@ def simulate_simple_drive(rover: RoverConfig, soil: SoilConfig, drive: SimpleDri
                 depth = max(depth, z[i])
         demand = rover.weight_n * math.sin(theta) + float(np.sum(r_c))
 
-        def total(s: float) -> float:
-            return float(np.sum(np.asarray(f_max) * _thrust_fraction(np.full(len(radius), s), length, k_shear)))
+        def total(s: float, f_max: FloatArray = np.asarray(f_max), length: FloatArray = length) -> float:
+            return float(np.sum(f_max * _thrust_fraction(np.full(len(radius), s), length, k_shear)))
 
         if demand <= 0:
             slip = 0.0
