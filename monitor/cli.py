@@ -24,6 +24,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "monitor.service.cli",
     "monitor.bench.cli",
     "monitor.sim.cli",
+    "monitor.contact.cli",
     "monitor.sinkage.cli",
 )
 
@@ -40,6 +41,7 @@ COMMAND_INDEX: dict[str, str] = {
     "replay": "monitor.service.cli",
     "bench": "monitor.bench.cli",
     "sim": "monitor.sim.cli",
+    "contact": "monitor.contact.cli",
     "sinkage": "monitor.sinkage.cli",
     "evaluate-sinkage": "monitor.sinkage.cli",
 }

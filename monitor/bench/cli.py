@@ -11,6 +11,7 @@ BENCHMARKS: dict[str, str] = {
     "fuzzy": "monitor.bench.fuzzy",
     "daemon": "monitor.bench.daemon",
     "sinkage": "monitor.bench.sinkage",
+    "contact": "monitor.bench.contact",
 }
 
 

@@ -1,0 +1,153 @@
+"""Checkpoint IO: safetensors files (no code execution on load) with an integrity hash.
+
+A checkpoint holds the network's tensors plus the normalisation tensors ``norm.*``
+(input scale, target mean/std), and string metadata: format version, architecture
+(``kind``, ``n_features``, ``hidden``, ``max_segment``), training summary, and
+``sha256`` over the tensors (names, dtypes, shapes, bytes). :func:`load_checkpoint`
+refuses a file that is not safetensors, whose hash does not match (tampered), or whose
+tensors do not fit the architecture its metadata names (wrong shape).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from monitor.contact.model import Ref27Net, TwoBranchCNN
+
+__all__ = ["FORMAT", "CheckpointError", "LoadedModel", "save_checkpoint", "load_checkpoint", "tensor_digest"]
+
+FORMAT = "slipmon-contact-v1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is unreadable, tampered with or does not fit its architecture."""
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    """A network in eval mode, its normalisation tensors and metadata."""
+
+    net: torch.nn.Module
+    kind: str
+    input_scale: torch.Tensor  # CNN: (12,) per-channel scale; ref27: (5,) std
+    input_mean: torch.Tensor  # CNN: (12,) zeros; ref27: (5,) mean
+    target_mean: torch.Tensor  # (3,) [mm]
+    target_std: torch.Tensor  # (3,) [mm]
+    meta: Mapping[str, Any]
+
+
+def tensor_digest(tensors: Mapping[str, torch.Tensor]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(tensors):
+        t = tensors[name].detach().contiguous().cpu()
+        h.update(name.encode())
+        h.update(str(t.dtype).encode())
+        h.update(str(tuple(t.shape)).encode())
+        h.update(t.numpy().tobytes())
+    return h.hexdigest()
+
+
+def _build(kind: str, meta: Mapping[str, Any]) -> torch.nn.Module:
+    if kind == "two_branch_cnn":
+        return TwoBranchCNN(int(meta["n_features"]), hidden=int(meta["hidden"]))
+    if kind == "ref27":
+        return Ref27Net(hidden=int(meta["hidden"]))
+    raise CheckpointError(f"unknown model kind {kind!r}")
+
+
+def save_checkpoint(
+    path: str | Path,
+    net: torch.nn.Module,
+    kind: str,
+    *,
+    input_scale: torch.Tensor,
+    input_mean: torch.Tensor,
+    target_mean: torch.Tensor,
+    target_std: torch.Tensor,
+    meta: Mapping[str, Any],
+) -> None:
+    """Write ``net`` and its normalisation as safetensors with JSON-encoded metadata."""
+    from safetensors.torch import save_file
+
+    tensors = {f"net.{k}": v.detach().contiguous().cpu().float() for k, v in net.state_dict().items()}
+    tensors.update(
+        {
+            "norm.input_scale": input_scale.float().contiguous(),
+            "norm.input_mean": input_mean.float().contiguous(),
+            "norm.target_mean": target_mean.float().contiguous(),
+            "norm.target_std": target_std.float().contiguous(),
+        }
+    )
+    md = {
+        "format": FORMAT,
+        "kind": kind,
+        "meta": json.dumps(dict(meta), sort_keys=True),
+        "sha256": tensor_digest(tensors),
+    }
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    save_file(tensors, str(path), metadata=md)
+    Path(path).chmod(0o644)
+
+
+def load_checkpoint(path: str | Path) -> LoadedModel:
+    """Load a checkpoint written by :func:`save_checkpoint`; raises :class:`CheckpointError`."""
+    from safetensors import SafetensorError, safe_open
+
+    p = Path(path)
+    if not p.is_file():
+        raise CheckpointError(f"{p}: checkpoint not found")
+    try:
+        with safe_open(str(p), framework="pt") as f:
+            md = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
+        raise CheckpointError(f"{p}: not a readable safetensors checkpoint ({e})") from e
+    if md.get("format") != FORMAT:
+        raise CheckpointError(f"{p}: not a {FORMAT} checkpoint (format={md.get('format')!r})")
+    if tensor_digest(tensors) != md.get("sha256"):
+        raise CheckpointError(
+            f"{p}: integrity check failed (tensors do not match their sha256): the file was modified or damaged"
+        )
+    try:
+        meta = json.loads(md.get("meta", "{}"))
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{p}: bad metadata ({e})") from e
+    kind = md.get("kind", "")
+    try:
+        net = _build(kind, meta)
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{p}: metadata does not describe a {kind} network ({e})") from e
+    state = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}
+    expected = net.state_dict()
+    if set(state) != set(expected):
+        raise CheckpointError(
+            f"{p}: tensor names do not match a {kind} network "
+            f"(missing {sorted(set(expected) - set(state))[:3]}, "
+            f"unexpected {sorted(set(state) - set(expected))[:3]})"
+        )
+    for k, v in expected.items():
+        if tuple(state[k].shape) != tuple(v.shape):
+            raise CheckpointError(
+                f"{p}: tensor {k} has shape {tuple(state[k].shape)}, the network needs {tuple(v.shape)}"
+            )
+    net.load_state_dict(state, strict=True)
+    net.eval()
+    norm = {}
+    for k, n in (("input_scale", None), ("input_mean", None), ("target_mean", 3), ("target_std", 3)):
+        t = tensors.get(f"norm.{k}")
+        if t is None or t.ndim != 1 or (n is not None and t.shape[0] != n):
+            raise CheckpointError(f"{p}: normalisation tensor norm.{k} missing or of the wrong shape")
+        norm[k] = t
+    n_in = 12 if kind == "two_branch_cnn" else 5
+    if norm["input_scale"].shape[0] != n_in or norm["input_mean"].shape[0] != n_in:
+        raise CheckpointError(f"{p}: input normalisation must have {n_in} entries")
+    if not bool(torch.all(norm["input_scale"] > 0)) or not bool(torch.all(norm["target_std"] > 0)):
+        raise CheckpointError(f"{p}: normalisation scales must be positive")
+    return LoadedModel(net=net, kind=kind, meta=meta, **norm)

@@ -1,0 +1,436 @@
+"""``slipmon contact train|evaluate|predict``: the learned wheel-leg contact model."""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register", "train_models", "evaluate_models"]
+
+_DATASET_FILES = {"normal": "nm.npz", "millet": "em.npz"}
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def _data_file(data: Path, name: str) -> Path:
+    return data / name if data.is_dir() else data
+
+
+def train_models(
+    data: Path,
+    out: Path,
+    *,
+    epochs: int,
+    patience: int,
+    folds: int,
+    seed: int,
+    threads: int,
+    limit: int | None,
+    max_segment: int,
+    nets: list[str],
+    progress: bool,
+    loss: str = "std",
+) -> dict[str, Any]:
+    """Train the normal-terrain and millet nets (+ the ref. [27] baseline on driving-wheel data)."""
+    import numpy as np
+    import torch
+
+    from monitor.contact.checkpoint import save_checkpoint
+    from monitor.contact.features import feature_length
+    from monitor.contact.training import build_features, ref27_inputs, split_indices, train_cnn, train_ref27
+    from monitor.sim.impacts import load_dataset
+
+    torch.set_num_threads(threads)
+    out.mkdir(parents=True, exist_ok=True)
+    summary: dict[str, Any] = {
+        "seed": seed,
+        "threads": threads,
+        "folds": folds,
+        "epochs_max": epochs,
+        "patience": patience,
+        "max_segment": max_segment,
+        "n_features": feature_length(max_segment),
+        "nets": {},
+    }
+    for net_name in nets:
+        path = _data_file(data, _DATASET_FILES[net_name])
+        if not path.is_file():
+            raise OSError(f"{path}: dataset not found (run `slipmon sim impacts -o {data}`)")
+        t0 = time.perf_counter()
+        ds = load_dataset(path)
+        if limit is not None:
+            rng = np.random.default_rng(seed)
+            ds = ds.subset(np.sort(rng.permutation(len(ds))[:limit]))
+        fs = build_features(ds, max_segment, progress=progress)
+        t_feat = time.perf_counter() - t0
+        modes = ds.mode[fs.index]
+        tr, te = split_indices(list(modes), 0.2, seed)
+        y = ds.targets_m()[fs.index]
+        t1 = time.perf_counter()
+        res = train_cnn(
+            fs.x[tr],
+            y[tr],
+            folds=folds,
+            epochs=epochs,
+            patience=patience,
+            seed=seed,
+            progress=progress,
+            loss=loss,
+        )
+        t_train = time.perf_counter() - t1
+        meta = {
+            "net": net_name,
+            "dataset": str(path),
+            "dataset_sha256_16": _file_digest(path),
+            "n_features": int(fs.x.shape[2]),
+            "hidden": 64,
+            "max_segment": max_segment,
+            "ft_rate_hz": ds.ft_rate_hz,
+            "imu_rate_hz": ds.imu_rate_hz,
+            "seed": seed,
+            "best_fold": res.best_fold,
+            "limit": limit,
+            "loss": loss,
+        }
+        save_checkpoint(
+            out / f"{net_name}.safetensors",
+            res.net,
+            "two_branch_cnn",
+            input_scale=res.input_scale,
+            input_mean=res.input_mean,
+            target_mean=res.target_mean,
+            target_std=res.target_std,
+            meta=meta,
+        )
+        entry: dict[str, Any] = {
+            "dataset": str(path),
+            "dataset_sha256_16": meta["dataset_sha256_16"],
+            "impacts": len(ds),
+            "segmentation_failures": {str(k): v for k, v in fs.failed.items()},
+            "test_index": [int(i) for i in fs.index[te]],
+            "train_rows": int(tr.size),
+            "test_rows": int(te.size),
+            "limit": limit,
+            "folds": res.folds,
+            "best_fold": res.best_fold,
+            "feature_time_s": t_feat,
+            "train_time_s": t_train,
+        }
+        if net_name == "normal":
+            wheel_tr = tr[modes[tr] == "driving_wheel"]
+            if wheel_tr.size >= max(folds, 2) * 2:
+                u = ref27_inputs(ds, fs.index[wheel_tr], fs.segments[wheel_tr])
+                t2 = time.perf_counter()
+                base = train_ref27(u, y[wheel_tr], folds=folds, seed=seed)
+                entry["ref27_train_time_s"] = time.perf_counter() - t2
+                entry["ref27_folds"] = base.folds
+                save_checkpoint(
+                    out / "ref27.safetensors",
+                    base.net,
+                    "ref27",
+                    input_scale=base.input_scale,
+                    input_mean=base.input_mean,
+                    target_mean=base.target_mean,
+                    target_std=base.target_std,
+                    meta={"net": "ref27", "hidden": 32, "dataset": str(path), "seed": seed},
+                )
+        summary["nets"][net_name] = entry
+        if progress:
+            print(
+                f"{net_name}: {len(ds)} impacts, features {t_feat:.1f} s, training {t_train:.1f} s, "
+                f"best fold {res.best_fold} (val loss {res.folds[res.best_fold]['val_loss']:.3g})"
+            )
+    (out / "training.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def _predict_dataset(model_dir: Path, net: str, ds: Any, rows: Any) -> tuple[Any, Any, dict[int, str]]:
+    import numpy as np
+
+    from monitor.contact.estimator import ContactEstimator
+    from monitor.contact.features import SegmentError, impact_features
+
+    est = ContactEstimator(model_dir, net=net)
+    xs, ok, failed = [], [], {}
+    for i in rows:
+        try:
+            x, _ = impact_features(
+                ds.ft_of(int(i)),
+                ds.imu_of(int(i)),
+                max_segment=est.max_segment,
+                ft_rate_hz=ds.ft_rate_hz,
+                imu_rate_hz=ds.imu_rate_hz,
+            )
+        except SegmentError as e:
+            failed[int(i)] = str(e)
+            continue
+        xs.append(x)
+        ok.append(int(i))
+    pred = est.predict_features(np.stack(xs)) if xs else np.zeros((0, 3))
+    return np.array(ok, dtype=np.int64), pred, failed
+
+
+def evaluate_models(model_dir: Path, data: Path) -> dict[str, Any]:
+    """Tables III, IV, V equivalents for the datasets found under ``data``."""
+    import numpy as np
+    import torch
+
+    from monitor.contact.checkpoint import load_checkpoint
+    from monitor.contact.evaluation import (
+        PAPER_TABLE_III,
+        PAPER_TABLE_IV,
+        PAPER_TABLE_V,
+        mean_parameters,
+        score,
+    )
+    from monitor.contact.training import ref27_inputs
+    from monitor.sim.impacts import load_dataset
+
+    info_path = model_dir / "training.json"
+    info = json.loads(info_path.read_text()) if info_path.is_file() else {"nets": {}}
+    report: dict[str, Any] = {"model": str(model_dir), "data": str(data), "datasets": {}}
+    jobs = [("nm", "normal", "nm.npz"), ("em", "millet", "em.npz"), ("mixture", "normal", "mixture.npz")]
+    for key, net, fname in jobs:
+        path = _data_file(data, fname) if data.is_dir() else (data if data.name == fname else None)
+        if path is None or not path.is_file() or not (model_dir / f"{net}.safetensors").is_file():
+            continue
+        ds = load_dataset(path)
+        entry = info["nets"].get(net, {})
+        split = "all"
+        rows = np.arange(len(ds))
+        if key in ("nm", "em") and entry.get("dataset_sha256_16") == _file_digest(path) and entry.get("limit") is None:
+            rows = np.array(entry["test_index"], dtype=np.int64)
+            split = "test (20 %)"
+        ok, pred, failed = _predict_dataset(model_dir, net, ds, rows)
+        true = ds.targets_m()[ok]
+        res: dict[str, Any] = {
+            "net": net,
+            "split": split,
+            "impacts": int(rows.size),
+            "failed": failed,
+            "scores": score(pred, true, ds.mode[ok]),
+            "paper_table_iii": {m: v[key] for m, v in PAPER_TABLE_III.items()},
+        }
+        if key == "em":
+            zero = np.abs(ds.meta["slope_rad"]) < 1e-9
+            res["table_iv_truth_m"] = mean_parameters(ds.targets_m()[zero], list(ds.mode[zero]))
+            res["paper_table_iv_m"] = {m: dict(v) for m, v in PAPER_TABLE_IV.items()}
+        if key == "nm" and (model_dir / "ref27.safetensors").is_file():
+            wheel = ds.mode[ok] == "driving_wheel"
+            if wheel.any():
+                b = load_checkpoint(model_dir / "ref27.safetensors")
+                # segments as found by the detector, for the baseline's mean force / wheel rate
+                from monitor.contact.features import find_segment
+
+                segs = np.array([(s.start, s.end) for s in (find_segment(ds.ft_of(int(i))[:, 2]) for i in ok[wheel])])
+                u = ref27_inputs(ds, ok[wheel], segs)
+                with torch.no_grad():
+                    yb = b.net(torch.from_numpy((u - b.input_mean.numpy()) / b.input_scale.numpy()).float())
+                    yb = (yb * b.target_std + b.target_mean).numpy() / 1000.0
+                tw = true[wheel]
+                res["table_v_dist_m"] = {
+                    "cnn": {
+                        k: float(np.mean(np.abs(pred[wheel][:, j] - tw[:, j]))) for j, k in enumerate("H D1 D2".split())
+                    },
+                    "ref27": {k: float(np.mean(np.abs(yb[:, j] - tw[:, j]))) for j, k in enumerate("H D1 D2".split())},
+                    "n": int(wheel.sum()),
+                    "paper": {m: dict(v) for m, v in PAPER_TABLE_V.items()},
+                }
+        report["datasets"][key] = res
+    if not report["datasets"]:
+        raise OSError(f"no dataset (nm.npz, em.npz, mixture.npz) with a matching net found in {data} / {model_dir}")
+    return report
+
+
+def _fmt(v: float) -> str:
+    return "  n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3f}"
+
+
+def _print_report(rep: dict[str, Any]) -> None:
+    for key, res in rep["datasets"].items():
+        print(
+            f"== {key} ({res['split']}, net {res['net']}, {res['impacts']} impacts, {len(res['failed'])} not segmented)"
+        )
+        print(
+            f"{'mode':14s} {'n':>4s}  within 1 mm: {'H':>6s} {'D1':>6s} {'D2':>6s}   "
+            f"paper: {'H':>6s} {'D1':>6s} {'D2':>6s}   Dist [mm]: {'H':>6s} {'D1':>6s} {'D2':>6s}"
+        )
+        for mode, s in res["scores"].items():
+            pap = res["paper_table_iii"].get(mode, {})
+            w, d = s["within"], s["dist_m"]
+            print(
+                f"{mode:14s} {s['n']:4d}               "
+                f"{_fmt(w['H']):>6s} {_fmt(w['D1']):>6s} {_fmt(w['D2']):>6s}"
+                f"          {_fmt(pap.get('H', math.nan)):>6s} {_fmt(pap.get('D1', math.nan)):>6s} "
+                f"{_fmt(pap.get('D2', math.nan)):>6s}              {d['H'] * 1e3:6.3f} {d['D1'] * 1e3:6.3f} "
+                f"{d['D2'] * 1e3:6.3f}"
+            )
+        if "table_iv_truth_m" in res:
+            print("Table IV (slope 0, ground truth means [m]; paper in brackets):")
+            for mode, v in res["table_iv_truth_m"].items():
+                p = res["paper_table_iv_m"][mode]
+                print(
+                    f"  {mode:14s} D1 {v['D1']:.4f} ({p['D1']})  D2 {v['D2']:.4f} ({p['D2']})  "
+                    f"H {v['H']:.4f} ({p['H']})"
+                )
+        if "table_v_dist_m" in res:
+            tv = res["table_v_dist_m"]
+            print(f"Table V (driving wheel, n={tv['n']}, Dist [mm]; paper CNN / ref27 in brackets):")
+            for m in ("cnn", "ref27"):
+                p = tv["paper"][m]
+                print(
+                    f"  {m:6s} D1 {tv[m]['D1'] * 1e3:7.3f} ({p['D1'] * 1e3:.3f})  "
+                    f"D2 {tv[m]['D2'] * 1e3:7.3f} "
+                    f"({p['D2'] * 1e3:.3f})  H {tv[m]['H'] * 1e3:7.3f} ({p['H'] * 1e3:.4f})"
+                )
+
+
+def _load_impact(spec: str) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
+    import numpy as np
+
+    from monitor.sim.impacts import load_dataset
+
+    path, _, index = spec.rpartition(":") if ":" in spec and spec.rsplit(":", 1)[1].isdigit() else (spec, "", "")
+    p = Path(path)
+    if index:
+        ds = load_dataset(p)
+        i = int(index)
+        if not 0 <= i < len(ds):
+            raise ValueError(f"{p}: impact index {i} out of range (0..{len(ds) - 1})")
+        truth = {
+            "mode": str(ds.mode[i]),
+            "terrain": str(ds.terrain[i]),
+            "H_m": float(ds.meta["sinkage_m"][i]),
+            "D1_m": float(ds.meta["d1_m"][i]),
+            "D2_m": float(ds.meta["d2_m"][i]),
+        }
+        return ds.ft_of(i), ds.imu_of(i), None, None, truth
+    try:
+        z = np.load(p, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{p}: cannot read impact file ({e})") from e
+    with z:
+        if "ft" not in z.files or "imu" not in z.files:
+            raise ValueError(f"{p}: an impact file needs arrays 'ft' (n, 6) and 'imu' (m, 6)")
+        return (
+            z["ft"],
+            z["imu"],
+            z["ft_t_s"] if "ft_t_s" in z.files else None,
+            z["imu_t_s"] if "imu_t_s" in z.files else None,
+            {},
+        )
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    nets = args.nets
+    train_models(
+        Path(args.data),
+        Path(args.output),
+        epochs=args.epochs,
+        patience=args.patience,
+        folds=args.folds,
+        seed=args.seed,
+        threads=args.threads,
+        limit=args.limit,
+        max_segment=args.max_segment,
+        nets=nets,
+        progress=not args.quiet,
+        loss=args.loss,
+    )
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(args.threads)
+    rep = evaluate_models(Path(args.model), Path(args.data))
+    if args.json:
+        print(json.dumps(rep, indent=1))
+    else:
+        _print_report(rep)
+    return 0
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    import torch
+
+    from monitor.contact.estimator import ContactEstimator
+
+    torch.set_num_threads(1)
+    ft, imu, ft_t, imu_t, truth = _load_impact(args.impact)
+    est = ContactEstimator(args.model, net=args.net)
+    r = est.predict(ft, imu, ft_t, imu_t)
+    if args.json:
+        print(json.dumps({"estimate": r.to_dict(), "truth": truth or None}))
+    else:
+        if r.H_m is not None and r.D1_m is not None and r.D2_m is not None:
+            print(
+                f"H = {r.H_m * 1e3:.2f} mm  D1 = {r.D1_m * 1e3:.2f} mm  D2 = {r.D2_m * 1e3:.2f} mm  "
+                f"[{r.level.name}] segment {r.segment}"
+            )
+        else:
+            print(f"[{r.level.name}] {r.reason}")
+        if truth:
+            print(
+                f"truth ({truth['mode']}, {truth['terrain']}): H = {truth['H_m'] * 1e3:.2f} mm  "
+                f"D1 = {truth['D1_m'] * 1e3:.2f} mm  D2 = {truth['D2_m'] * 1e3:.2f} mm"
+            )
+    return 0 if r.level.usable else 1
+
+
+def register(sub: Any) -> None:
+    """Add ``slipmon contact ...``."""
+    p = sub.add_parser("contact", help="learned wheel-leg contact model: train / evaluate / predict")
+    cs = p.add_subparsers(dest="contact_command", metavar="ACTION")
+
+    t = cs.add_parser("train", help="train the normal-terrain and millet CNNs (+ ref. [27] baseline)")
+    t.add_argument("data", help="dataset directory from `slipmon sim impacts` (nm.npz, em.npz)")
+    t.add_argument("-o", "--output", required=True, help="model directory to write")
+    t.add_argument("--nets", nargs="+", default=["normal", "millet"], choices=["normal", "millet"])
+    t.add_argument("--epochs", type=int, default=30)
+    t.add_argument("--patience", type=int, default=5, help="early stopping: epochs without a better val loss")
+    t.add_argument("--folds", type=int, default=5)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--limit", type=int, default=None, help="train on a random subset of this many impacts")
+    t.add_argument("--max-segment", type=int, default=320, help="longest segment before block averaging [samples]")
+    t.add_argument(
+        "--loss",
+        default="std",
+        choices=["std", "mm"],
+        help="Eq. (4) per-parameter standardised (default) or on millimetres as written",
+    )
+    t.add_argument("-q", "--quiet", action="store_true")
+    t.set_defaults(func=_cmd_train)
+
+    e = cs.add_parser("evaluate", help="Tables III/IV/V equivalents on a dataset directory")
+    e.add_argument("model", help="model directory (e.g. monitor/data/contact)")
+    e.add_argument("data", help="dataset directory or one of its .npz files")
+    e.add_argument("--json", action="store_true")
+    e.add_argument("--threads", type=int, default=2)
+    e.set_defaults(func=_cmd_evaluate)
+
+    pr = cs.add_parser("predict", help="contact parameters of one impact")
+    pr.add_argument("model", help="model directory or .safetensors file")
+    pr.add_argument("impact", help="impact .npz (arrays ft, imu[, ft_t_s, imu_t_s]) or DATASET.npz:INDEX")
+    pr.add_argument("--net", default="normal", choices=["normal", "millet"])
+    pr.add_argument("--json", action="store_true")
+    pr.set_defaults(func=_cmd_predict)
+
+    def _no_sub(args: argparse.Namespace) -> int:
+        p.print_help()
+        return 2
+
+    p.set_defaults(func=_no_sub)

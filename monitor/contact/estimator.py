@@ -1,0 +1,124 @@
+"""The contact-parameter estimator: one impact's raw samples in, (H, D1, D2) out.
+
+Pure: arrays in, a frozen :class:`ContactEstimate` out; the network is loaded once (from
+the shipped checkpoint by default) when the estimator is built, never inside ``predict``.
+Bad input never yields a silent prediction: wrong shapes raise ``ValueError``; too few
+samples, NaN, no contact found or no lift-off give ``Level.ERROR`` with the reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+from numpy.typing import ArrayLike, NDArray
+
+from monitor.contact.checkpoint import LoadedModel, load_checkpoint
+from monitor.contact.features import SegmentError, dwt_features, segment_impact
+from monitor.status import Level
+
+__all__ = ["ContactEstimate", "ContactEstimator", "shipped_model_dir", "NETS"]
+
+NETS: tuple[str, ...] = ("normal", "millet")
+
+
+def shipped_model_dir() -> Path:
+    """Directory of the shipped checkpoints (``monitor/data/contact``)."""
+    return Path(str(resources.files("monitor") / "data" / "contact"))
+
+
+@dataclass(frozen=True)
+class ContactEstimate:
+    """Unified contact parameters of one impact [m]; ``None`` unless the level is usable."""
+
+    H_m: float | None
+    D1_m: float | None
+    D2_m: float | None
+    level: Level
+    reason: str = ""
+    segment: tuple[int, int] | None = None
+
+    def __post_init__(self) -> None:
+        vals = (self.H_m, self.D1_m, self.D2_m)
+        if self.level.usable:
+            if any(v is None or not np.isfinite(v) for v in vals):
+                raise ValueError("a usable contact estimate needs finite H_m, D1_m, D2_m")
+        elif any(v is not None for v in vals):
+            raise ValueError(f"a {self.level.name} contact estimate carries no values")
+
+    @classmethod
+    def error(cls, reason: str) -> ContactEstimate:
+        return cls(None, None, None, Level.ERROR, reason)
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "H_m": self.H_m,
+            "D1_m": self.D1_m,
+            "D2_m": self.D2_m,
+            "level": self.level.name,
+            "reason": self.reason,
+            "segment": list(self.segment) if self.segment else None,
+        }
+
+
+class ContactEstimator:
+    """Two-branch CNN estimator of (H, D1, D2) for one wheel-leg impact.
+
+    Parameters
+    ----------
+    checkpoint : path, optional
+        A ``.safetensors`` checkpoint, or a model directory holding ``<net>.safetensors``;
+        default: the shipped model directory.
+    net : {"normal", "millet"}
+        Which of the paper's two nets to use from a model directory (normal terrains, or
+        the extreme medium).
+    """
+
+    def __init__(self, checkpoint: str | Path | None = None, net: str = "normal") -> None:
+        if net not in NETS:
+            raise ValueError(f"net must be one of {NETS}, got {net!r}")
+        p = Path(checkpoint) if checkpoint is not None else shipped_model_dir()
+        if p.is_dir():
+            p = p / f"{net}.safetensors"
+        self.path = p
+        self.model: LoadedModel = load_checkpoint(p)
+        if self.model.kind != "two_branch_cnn":
+            raise ValueError(f"{p}: not a CNN checkpoint (kind {self.model.kind})")
+        self.max_segment = int(self.model.meta["max_segment"])
+        self.ft_rate_hz = float(self.model.meta.get("ft_rate_hz", 200.0))
+        self.imu_rate_hz = float(self.model.meta.get("imu_rate_hz", 400.0))
+        self._scale = self.model.input_scale.numpy()
+
+    def predict_features(self, x: NDArray[np.float32]) -> NDArray[np.float64]:
+        """(B, 12, N) feature matrices -> (B, 3) predictions (H, D1, D2) [m]."""
+        xs = torch.from_numpy((np.asarray(x, np.float32) / self._scale[None, :, None]).astype(np.float32))
+        with torch.inference_mode():
+            y = self.model.net(xs) * self.model.target_std + self.model.target_mean
+        out: NDArray[np.float64] = y.numpy().astype(np.float64) / 1000.0
+        return out
+
+    def predict(
+        self, ft: ArrayLike, imu: ArrayLike, ft_t_s: ArrayLike | None = None, imu_t_s: ArrayLike | None = None
+    ) -> ContactEstimate:
+        """Estimate from one impact: ``ft`` (n, 6) F/T at 200 Hz, ``imu`` (m, 6) IMU at 400 Hz.
+
+        Time stamps (seconds, one clock) default to ``k / rate`` from 0 for both sensors.
+        """
+        f = np.asarray(ft, dtype=float)
+        i = np.asarray(imu, dtype=float)
+        if f.ndim != 2 or f.shape[1] != 6:
+            raise ValueError(f"ft: expected shape (n, 6) [Fx Fy Fz Tx Ty Tz], got {f.shape}")
+        if i.ndim != 2 or i.shape[1] != 6:
+            raise ValueError(f"imu: expected shape (m, 6) [wx wy wz ax ay az], got {i.shape}")
+        try:
+            sig, seg = segment_impact(f, i, ft_t_s, imu_t_s, ft_rate_hz=self.ft_rate_hz, imu_rate_hz=self.imu_rate_hz)
+            x = dwt_features(sig, self.max_segment)
+        except SegmentError as e:
+            return ContactEstimate.error(str(e))
+        y = self.predict_features(x[None])[0]
+        if not np.all(np.isfinite(y)):
+            return ContactEstimate.error("network output is not finite")
+        return ContactEstimate(float(y[0]), float(y[1]), float(y[2]), Level.OK, "", (seg.start, seg.end))

@@ -1,0 +1,340 @@
+"""Impact segmentation and DWT features (2024 paper, Sec. 4.4).
+
+Pipeline for one impact: tare the F/T channels on the pre-contact samples, align the IMU
+(400 Hz) to the F/T time base (200 Hz), find the contact segment from the z force
+(automatic detector replacing the paper's manual marking), decompose each of the 12
+channels with db4 over five levels (PyWavelets ``wavedec``), concatenate the detail
+coefficients (cD5, cD4, ..., cD1) and zero-pad to a common N: an M x N matrix, M = 12.
+
+IMU alignment: a 2-sample moving average (the anti-alias filter of a 2:1 decimation) then
+linear interpolation at the F/T time stamps; both sensors are on one clock (the paper's
+software synchronisation), so only the rates differ.
+
+Segments longer than ``max_segment`` samples (the driving wheel's 3-revolution period at
+low speed, up to ~26 s) are block-averaged by the smallest integer factor that makes them
+fit; foot impacts (~1 s) are never decimated. This bounds N (see docs/contact.md).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+import pywt
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "CHANNELS",
+    "FT_CHANNELS",
+    "IMU_CHANNELS",
+    "WAVELET",
+    "LEVELS",
+    "DEFAULT_MAX_SEGMENT",
+    "SegmentError",
+    "Segment",
+    "RawImpact",
+    "align_imu",
+    "find_segment",
+    "segment_impact",
+    "feature_length",
+    "dwt_features",
+    "impact_features",
+    "StreamingSegmenter",
+]
+
+FT_CHANNELS: tuple[str, ...] = ("fx_n", "fy_n", "fz_n", "tx_n_m", "ty_n_m", "tz_n_m")
+IMU_CHANNELS: tuple[str, ...] = ("wx_rad_s", "wy_rad_s", "wz_rad_s", "ax_m_s2", "ay_m_s2", "az_m_s2")
+CHANNELS: tuple[str, ...] = FT_CHANNELS + IMU_CHANNELS
+WAVELET = "db4"
+LEVELS = 5
+DEFAULT_MAX_SEGMENT = 320
+MIN_SEGMENT = 16  # fewer contact samples than this (80 ms at 200 Hz) is not an impact
+_BASELINE_SAMPLES = 20  # pre-contact samples used for the tare (100 ms at 200 Hz)
+
+
+class SegmentError(ValueError):
+    """The impact cannot be segmented (no contact, too short, bad samples); the message says why."""
+
+
+@dataclass(frozen=True)
+class Segment:
+    """Contact segment [start, end) in F/T samples, and the tare it used."""
+
+    start: int
+    end: int
+    threshold_n: float
+    tare: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class RawImpact:
+    """One impact's raw samples: ``ft`` (n, 6) at ``ft_t_s``, ``imu`` (m, 6) at ``imu_t_s`` (seconds)."""
+
+    ft: NDArray[np.float64]
+    ft_t_s: NDArray[np.float64]
+    imu: NDArray[np.float64]
+    imu_t_s: NDArray[np.float64]
+
+
+def _check(arr: ArrayLike, name: str, cols: int) -> NDArray[np.float64]:
+    a = np.asarray(arr, dtype=float)
+    if a.ndim != 2 or a.shape[1] != cols:
+        raise ValueError(f"{name}: expected shape (n, {cols}), got {a.shape}")
+    return a
+
+
+def align_imu(ft_t_s: ArrayLike, imu_t_s: ArrayLike, imu: ArrayLike) -> NDArray[np.float64]:
+    """IMU samples at the F/T stamps, shape (n, 6): 2-tap mean, then linear interpolation.
+
+    F/T stamps outside the IMU record take the nearest IMU value (edge hold).
+    """
+    ft_t = np.asarray(ft_t_s, dtype=float)
+    it = np.asarray(imu_t_s, dtype=float)
+    im = _check(imu, "imu", 6)
+    if it.shape != (im.shape[0],):
+        raise ValueError(f"imu_t_s: expected shape ({im.shape[0]},), got {it.shape}")
+    if im.shape[0] < 2:
+        raise SegmentError("too few IMU samples (need >= 2)")
+    if np.any(np.diff(it) <= 0):
+        raise SegmentError("IMU time stamps must increase")
+    sm = 0.5 * (im[1:] + im[:-1])
+    st = 0.5 * (it[1:] + it[:-1])
+    return np.stack([np.interp(ft_t, st, sm[:, c]) for c in range(6)], axis=1)
+
+
+def find_segment(fz_n: ArrayLike, *, min_threshold_n: float = 2.0, noise_factor: float = 6.0) -> Segment:
+    """Entering and breaking contact from the F/T z force (tared on its first samples).
+
+    Contact starts at the first sample above the threshold ``max(min_threshold_n,
+    noise_factor * noise_sigma)``, backed up to the last sample below a third of it (the
+    force's foot); it ends at the first sample after the force peak that falls below the
+    threshold and stays there for 3 samples. Raises :class:`SegmentError`.
+    """
+    f = np.asarray(fz_n, dtype=float)
+    if f.ndim != 1:
+        raise ValueError("fz_n must be 1-D")
+    if f.size < _BASELINE_SAMPLES + MIN_SEGMENT:
+        raise SegmentError(f"too few samples: {f.size} (need >= {_BASELINE_SAMPLES + MIN_SEGMENT})")
+    if not np.all(np.isfinite(f)):
+        raise SegmentError("NaN or inf in the force samples")
+    base = f[:_BASELINE_SAMPLES]
+    tare = float(np.median(base))
+    sigma = float(1.4826 * np.median(np.abs(base - tare)))
+    thr = max(min_threshold_n, noise_factor * sigma)
+    ft = f - tare
+    above = np.flatnonzero(ft > thr)
+    if above.size == 0:
+        raise SegmentError(f"no contact found: z force never exceeds the {thr:.2f} N threshold")
+    on = int(above[0])
+    low = np.flatnonzero(ft[:on] <= thr / 3.0)
+    start = int(low[-1]) + 1 if low.size else on
+    peak = on + int(np.argmax(ft[on:]))
+    below = ft[peak:] <= thr
+    end = -1
+    for k in range(below.size - 2):
+        if below[k] and below[k + 1] and below[k + 2]:
+            end = peak + k
+            break
+    if end < 0:
+        raise SegmentError("contact never breaks within the record (no lift-off)")
+    if end - start < MIN_SEGMENT:
+        raise SegmentError(f"contact too short: {end - start} samples (need >= {MIN_SEGMENT})")
+    return Segment(start=start, end=end, threshold_n=thr, tare=(tare,))
+
+
+def segment_impact(
+    ft: ArrayLike,
+    imu: ArrayLike,
+    ft_t_s: ArrayLike | None = None,
+    imu_t_s: ArrayLike | None = None,
+    *,
+    ft_rate_hz: float = 200.0,
+    imu_rate_hz: float = 400.0,
+) -> tuple[NDArray[np.float64], Segment]:
+    """The 12-channel contact signals (L, 12) of one impact, and its segment.
+
+    Missing stamps are taken as ``k / rate`` from 0 for both sensors. F/T channels are
+    tared with the median of their first samples.
+    """
+    f = _check(ft, "ft", 6)
+    i = _check(imu, "imu", 6)
+    if not np.all(np.isfinite(f)) or not np.all(np.isfinite(i)):
+        raise SegmentError("NaN or inf in the samples")
+    ft_t = np.arange(f.shape[0]) / ft_rate_hz if ft_t_s is None else np.asarray(ft_t_s, dtype=float)
+    imu_t = np.arange(i.shape[0]) / imu_rate_hz if imu_t_s is None else np.asarray(imu_t_s, dtype=float)
+    if ft_t.shape != (f.shape[0],):
+        raise ValueError(f"ft_t_s: expected shape ({f.shape[0]},), got {ft_t.shape}")
+    seg = find_segment(f[:, 2])
+    tare = np.median(f[:_BASELINE_SAMPLES], axis=0)
+    aligned = align_imu(ft_t, imu_t, i)
+    sig = np.concatenate([f - tare[None, :], aligned], axis=1)[seg.start : seg.end]
+    return sig, Segment(seg.start, seg.end, seg.threshold_n, tuple(float(x) for x in tare))
+
+
+def _detail_length(n: int) -> int:
+    total = 0
+    flen = pywt.Wavelet(WAVELET).dec_len
+    for _ in range(LEVELS):
+        n = pywt.dwt_coeff_len(n, flen, "symmetric")
+        total += n
+    return total
+
+
+def feature_length(max_segment: int = DEFAULT_MAX_SEGMENT) -> int:
+    """N: detail coefficients of a ``max_segment``-sample signal over 5 db4 levels (the longest row)."""
+    return _detail_length(int(max_segment))
+
+
+def dwt_features(signals: ArrayLike, max_segment: int = DEFAULT_MAX_SEGMENT) -> NDArray[np.float32]:
+    """The M x N feature matrix (M = 12) of one segment ``signals`` (L, 12).
+
+    Each channel: ``pywt.wavedec(x, 'db4', level=5)``, detail coefficients cD5..cD1
+    concatenated, zero-padded to N = :func:`feature_length`. Segments shorter than the
+    level-5 minimum (224 samples) are still decomposed to five levels (boundary effects
+    accepted; PyWavelets' warning about it is silenced here on purpose).
+    """
+    x = np.asarray(signals, dtype=float)
+    if x.ndim != 2 or x.shape[1] != 12:
+        raise ValueError(f"signals: expected shape (L, 12), got {x.shape}")
+    if x.shape[0] < MIN_SEGMENT:
+        raise SegmentError(f"segment too short: {x.shape[0]} samples (need >= {MIN_SEGMENT})")
+    if not np.all(np.isfinite(x)):
+        raise SegmentError("NaN or inf in the segment")
+    q = max(1, math.ceil(x.shape[0] / max_segment))
+    if q > 1:
+        n = (x.shape[0] // q) * q
+        x = x[:n].reshape(n // q, q, 12).mean(axis=1)
+    n_feat = feature_length(max_segment)
+    out = np.zeros((12, n_feat), np.float32)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Level value of .* is too high", category=UserWarning)
+        coeffs = pywt.wavedec(x, WAVELET, level=LEVELS, axis=0, mode="symmetric")
+    det = np.concatenate(coeffs[1:], axis=0)  # (n_det, 12): cD5, cD4, ..., cD1
+    k = min(det.shape[0], n_feat)
+    out[:, :k] = det[:k].T
+    return out
+
+
+def impact_features(
+    ft: ArrayLike,
+    imu: ArrayLike,
+    ft_t_s: ArrayLike | None = None,
+    imu_t_s: ArrayLike | None = None,
+    *,
+    max_segment: int = DEFAULT_MAX_SEGMENT,
+    ft_rate_hz: float = 200.0,
+    imu_rate_hz: float = 400.0,
+) -> tuple[NDArray[np.float32], Segment]:
+    """Segmentation + DWT for one raw impact: the (12, N) matrix and the segment."""
+    sig, seg = segment_impact(ft, imu, ft_t_s, imu_t_s, ft_rate_hz=ft_rate_hz, imu_rate_hz=imu_rate_hz)
+    return dwt_features(sig, max_segment), seg
+
+
+@dataclass
+class StreamingSegmenter:
+    """Cut a live F/T + IMU stream of one leg into complete impacts.
+
+    Push samples as they come (:meth:`push_ft`, :meth:`push_imu`, time stamps in seconds on
+    one clock); :meth:`pop` yields each :class:`RawImpact` once its contact has ended and
+    ``post_s`` more F/T samples have arrived. Each impact carries ``pre_s`` of samples
+    before contact (for the tare). The detector matches :func:`find_segment`: a rolling
+    tare on the idle stream, contact above ``threshold_n``. Pure: no clock, no I/O.
+    """
+
+    threshold_n: float = 2.0
+    pre_s: float = 0.2
+    post_s: float = 0.15
+    max_impact_s: float = 40.0
+    _ft: deque[tuple[float, NDArray[np.float64]]] = field(default_factory=deque, repr=False)
+    _imu: deque[tuple[float, NDArray[np.float64]]] = field(default_factory=deque, repr=False)
+    _in_contact: bool = field(default=False, repr=False)
+    _contact_t: float = field(default=math.nan, repr=False)
+    _end_t: float = field(default=math.nan, repr=False)
+    _below: int = field(default=0, repr=False)
+    _tare: float = field(default=math.nan, repr=False)
+    _idle: deque[float] = field(default_factory=lambda: deque(maxlen=40), repr=False)
+    _ready: deque[RawImpact] = field(default_factory=deque, repr=False)
+    dropped: int = 0
+
+    def push_ft(self, t_s: float, sample: ArrayLike) -> None:
+        """One F/T sample (6,) [N, N m] at ``t_s``. Non-finite samples are counted and dropped."""
+        s = np.asarray(sample, dtype=float).reshape(-1)
+        if s.size != 6:
+            raise ValueError(f"F/T sample: expected 6 values, got {s.size}")
+        if not np.all(np.isfinite(s)) or not math.isfinite(t_s):
+            self.dropped += 1
+            return
+        if self._ft and t_s <= self._ft[-1][0]:
+            raise ValueError(f"F/T time stamps must increase ({t_s} after {self._ft[-1][0]})")
+        self._ft.append((float(t_s), s))
+        fz = s[2]
+        if not self._in_contact:
+            if len(self._idle) >= 10 and fz - self._tare > self.threshold_n:
+                self._in_contact = True
+                self._contact_t = t_s
+                self._below = 0
+            else:
+                self._idle.append(fz)
+                self._tare = float(np.median(self._idle))
+            # keep only the pre-contact window while idle
+            while not self._in_contact and self._ft and self._ft[0][0] < t_s - self.pre_s:
+                self._ft.popleft()
+            while not self._in_contact and self._imu and self._imu[0][0] < t_s - self.pre_s:
+                self._imu.popleft()
+        else:
+            if math.isnan(self._end_t):
+                self._below = self._below + 1 if fz - self._tare <= self.threshold_n else 0
+                if self._below >= 3:
+                    self._end_t = t_s
+                elif t_s - self._contact_t > self.max_impact_s:
+                    self._reset(t_s)  # stuck in contact: drop it rather than emit a bogus impact
+                    self.dropped += 1
+                    return
+            if not math.isnan(self._end_t) and t_s >= self._end_t + self.post_s:
+                self._emit()
+
+    def push_imu(self, t_s: float, sample: ArrayLike) -> None:
+        """One IMU sample (6,) [rad/s, m/s^2] at ``t_s``."""
+        s = np.asarray(sample, dtype=float).reshape(-1)
+        if s.size != 6:
+            raise ValueError(f"IMU sample: expected 6 values, got {s.size}")
+        if not np.all(np.isfinite(s)) or not math.isfinite(t_s):
+            self.dropped += 1
+            return
+        if self._imu and t_s <= self._imu[-1][0]:
+            raise ValueError(f"IMU time stamps must increase ({t_s} after {self._imu[-1][0]})")
+        self._imu.append((float(t_s), s))
+
+    def _reset(self, t_s: float) -> None:
+        self._in_contact = False
+        self._end_t = math.nan
+        self._contact_t = math.nan
+        self._idle.clear()
+        while self._ft and self._ft[0][0] < t_s - self.pre_s:
+            self._ft.popleft()
+        while self._imu and self._imu[0][0] < t_s - self.pre_s:
+            self._imu.popleft()
+
+    def _emit(self) -> None:
+        ft_t = np.array([t for t, _ in self._ft])
+        ft = np.array([s for _, s in self._ft])
+        imu_t = np.array([t for t, _ in self._imu if t <= ft_t[-1] + 1e-9])
+        imu = np.array([s for t, s in self._imu if t <= ft_t[-1] + 1e-9]).reshape(-1, 6)
+        self._ready.append(RawImpact(ft=ft, ft_t_s=ft_t, imu=imu, imu_t_s=imu_t))
+        last = float(ft_t[-1])
+        self._ft.clear()
+        while self._imu and self._imu[0][0] <= last:
+            self._imu.popleft()
+        self._in_contact = False
+        self._end_t = math.nan
+        self._contact_t = math.nan
+        self._idle.clear()
+
+    def pop(self) -> Iterator[RawImpact]:
+        """Complete impacts found so far (each once)."""
+        while self._ready:
+            yield self._ready.popleft()

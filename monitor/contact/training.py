@@ -1,0 +1,349 @@
+"""Training of the contact CNN and the ref. [27] baseline (2024 paper, Sec. 4.5, 5.4.3).
+
+Protocol: features for every impact; a seeded, mode-stratified 80/20 split; 5-fold
+cross-validation on the 80 % (each fold trains on four fifths with early stopping on the
+fifth's validation loss, Adam, batch 32); the fold with the lowest validation loss is the
+model kept; the 20 % test split is scored by ``slipmon contact evaluate``. Loss: Eq. (4),
+the summed squared error of H, D1, D2 (computed in millimetres; same minimiser as in
+metres). Deterministic for a seed on one thread count.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from monitor.contact.features import DEFAULT_MAX_SEGMENT, SegmentError, feature_length, impact_features
+from monitor.contact.model import Ref27Net, TwoBranchCNN
+
+__all__ = [
+    "FeatureSet",
+    "TrainResult",
+    "build_features",
+    "ref27_inputs",
+    "split_indices",
+    "kfold_indices",
+    "train_cnn",
+    "train_ref27",
+    "eq4_loss",
+]
+
+
+@dataclass(frozen=True)
+class FeatureSet:
+    """Feature matrices of the impacts that could be segmented, and which ones could not."""
+
+    x: NDArray[np.float32]  # (n_ok, 12, N)
+    index: NDArray[np.int64]  # dataset index of each row
+    failed: dict[int, str]  # dataset index -> reason
+    segments: NDArray[np.int64]  # (n_ok, 2)
+
+
+def build_features(ds: Any, max_segment: int = DEFAULT_MAX_SEGMENT, progress: bool = False) -> FeatureSet:
+    """Segment + DWT every impact of an :class:`~monitor.sim.impacts.ImpactDataset`."""
+    n_feat = feature_length(max_segment)
+    rows, idx, segs = [], [], []
+    failed: dict[int, str] = {}
+    it: Any = range(len(ds))
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="features", unit="impact")
+    for i in it:
+        try:
+            x, seg = impact_features(
+                ds.ft_of(i),
+                ds.imu_of(i),
+                max_segment=max_segment,
+                ft_rate_hz=ds.ft_rate_hz,
+                imu_rate_hz=ds.imu_rate_hz,
+            )
+        except SegmentError as e:
+            failed[i] = str(e)
+            continue
+        rows.append(x)
+        idx.append(i)
+        segs.append((seg.start, seg.end))
+    x_all = np.stack(rows) if rows else np.zeros((0, 12, n_feat), np.float32)
+    return FeatureSet(
+        x=x_all,
+        index=np.array(idx, dtype=np.int64),
+        failed=failed,
+        segments=np.array(segs, dtype=np.int64).reshape(-1, 2),
+    )
+
+
+def ref27_inputs(ds: Any, rows: Sequence[int], segments: NDArray[np.int64]) -> NDArray[np.float32]:
+    """The five ref. [27] inputs per impact.
+
+    Longitudinal velocity V, slip angle (= heading), steering angle (0), mean tared F_z over
+    the segment, mean wheel rate (gyro y). Shape (n, 5).
+    """
+    out = np.zeros((len(rows), 5), np.float32)
+    for k, i in enumerate(rows):
+        ft = ds.ft_of(int(i)).astype(float)
+        imu = ds.imu_of(int(i)).astype(float)
+        s, e = segments[k]
+        tare = np.median(ft[:20, 2])
+        ratio = ds.imu_rate_hz / ds.ft_rate_hz
+        out[k] = (
+            ds.meta["speed_m_s"][i],
+            ds.meta["heading_rad"][i],
+            0.0,
+            float(np.mean(ft[s:e, 2]) - tare),
+            float(np.mean(imu[int(s * ratio) : int(e * ratio), 1])),
+        )
+    return out
+
+
+def split_indices(
+    modes: Sequence[str], test_fraction: float = 0.2, seed: int = 0
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Mode-stratified random train/test split of row indices (seeded)."""
+    rng = np.random.default_rng(seed)
+    m = np.asarray(modes)
+    train, test = [], []
+    for mode in sorted(set(m.tolist())):
+        rows = np.flatnonzero(m == mode)
+        rng.shuffle(rows)
+        k = int(round(test_fraction * rows.size))
+        test.extend(rows[:k].tolist())
+        train.extend(rows[k:].tolist())
+    return np.sort(np.array(train, dtype=np.int64)), np.sort(np.array(test, dtype=np.int64))
+
+
+def kfold_indices(n: int, folds: int = 5, seed: int = 0) -> list[tuple[NDArray[np.int64], NDArray[np.int64]]]:
+    """``folds`` (train, validation) pairs over ``range(n)`` (seeded shuffle)."""
+    if folds < 2 or n < folds:
+        raise ValueError(f"need folds >= 2 and n >= folds (n={n}, folds={folds})")
+    perm = np.random.default_rng(seed).permutation(n)
+    parts = np.array_split(perm, folds)
+    return [
+        (np.sort(np.concatenate([parts[j] for j in range(folds) if j != k])), np.sort(parts[k])) for k in range(folds)
+    ]
+
+
+def eq4_loss(pred_mm: torch.Tensor, true_mm: torch.Tensor) -> torch.Tensor:
+    """Eq. (4): ``(H - H^)^2 + sum_i (D_i - D^_i)^2``, averaged over the batch."""
+    return ((pred_mm - true_mm) ** 2).sum(dim=1).mean()
+
+
+@dataclass
+class TrainResult:
+    """The kept network, its normalisation and the cross-validation record."""
+
+    net: torch.nn.Module
+    input_scale: torch.Tensor
+    input_mean: torch.Tensor
+    target_mean: torch.Tensor
+    target_std: torch.Tensor
+    folds: list[dict[str, Any]] = field(default_factory=list)
+    best_fold: int = 0
+    history: list[list[float]] = field(default_factory=list)
+
+
+def _fit(
+    net: torch.nn.Module,
+    x_tr: torch.Tensor,
+    y_tr: torch.Tensor,
+    x_va: torch.Tensor,
+    y_va: torch.Tensor,
+    t_mean: torch.Tensor,
+    t_std: torch.Tensor,
+    *,
+    epochs: int,
+    patience: int,
+    lr: float,
+    batch: int,
+    seed: int,
+    desc: str,
+    progress: bool,
+    weight: torch.Tensor | None = None,
+) -> tuple[torch.nn.Module, float, int, list[float]]:
+    w = torch.ones(3) if weight is None else weight
+    gen = torch.Generator().manual_seed(seed)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    best, best_state, best_epoch, bad = math.inf, copy.deepcopy(net.state_dict()), 0, 0
+    hist: list[float] = []
+    it: Any = range(epochs)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(it, desc=desc, unit="epoch", leave=False)
+        it = bar
+    for ep in it:
+        net.train()
+        perm = torch.randperm(x_tr.shape[0], generator=gen)
+        total = 0.0
+        for s in range(0, perm.numel(), batch):
+            b = perm[s : s + batch]
+            opt.zero_grad()
+            loss = eq4_loss((net(x_tr[b]) * t_std + t_mean) * w, y_tr[b] * w)
+            loss.backward()  # type: ignore[no-untyped-call]
+            opt.step()
+            total += float(loss.detach()) * b.numel()
+        net.eval()
+        with torch.no_grad():
+            val = float(eq4_loss((net(x_va) * t_std + t_mean) * w, y_va * w))
+        hist.append(total / perm.numel())
+        if bar is not None:
+            bar.set_postfix(train=f"{hist[-1]:.3g}", val=f"{val:.3g}")
+        if val < best - 1e-9:
+            best, best_state, best_epoch, bad = val, copy.deepcopy(net.state_dict()), ep, 0
+        else:
+            bad += 1
+            if bad >= patience:
+                break
+    net.load_state_dict(best_state)
+    net.eval()
+    return net, best, best_epoch, hist
+
+
+def train_cnn(
+    x: NDArray[np.float32],
+    y_m: NDArray[np.float64],
+    *,
+    folds: int = 5,
+    epochs: int = 40,
+    patience: int = 6,
+    lr: float = 1e-3,
+    batch: int = 32,
+    hidden: int = 64,
+    seed: int = 0,
+    progress: bool = True,
+    loss: str = "std",
+) -> TrainResult:
+    """Train the two-branch CNN on ``x`` (n, 12, N) -> ``y_m`` (n, 3) [m] with k-fold CV.
+
+    ``loss``: ``"mm"`` is Eq. (4) on millimetres as written; ``"std"`` (default) is Eq. (4)
+    with each parameter divided by its training-set standard deviation, so that the
+    metre-scale slippage of a slipping wheel does not drown the millimetre-scale sinkage.
+    """
+    if loss not in ("std", "mm"):
+        raise ValueError(f"loss must be 'std' or 'mm', got {loss!r}")
+    if x.ndim != 3 or x.shape[1] != 12 or y_m.shape != (x.shape[0], 3):
+        raise ValueError(f"x must be (n, 12, N) and y (n, 3); got {x.shape}, {y_m.shape}")
+    torch.manual_seed(seed)
+    scale = np.sqrt(np.mean(x.astype(np.float64) ** 2, axis=(0, 2))) + 1e-9
+    xt = torch.from_numpy((x / scale[None, :, None]).astype(np.float32))
+    y_mm = torch.from_numpy((y_m * 1000.0).astype(np.float32))
+    t_mean, t_std = y_mm.mean(0), y_mm.std(0).clamp_min(1e-3)
+    weight = 1.0 / t_std if loss == "std" else torch.ones(3)
+    res: TrainResult | None = None
+    best_val = math.inf
+    records: list[dict[str, Any]] = []
+    history: list[list[float]] = []
+    splits = kfold_indices(x.shape[0], folds, seed) if folds >= 2 else [(np.arange(x.shape[0]), np.arange(x.shape[0]))]
+    for k, (tr, va) in enumerate(splits):
+        torch.manual_seed(seed * 100 + k)
+        net: torch.nn.Module = TwoBranchCNN(x.shape[2], hidden=hidden)
+        net, val, ep, hist = _fit(
+            net,
+            xt[tr],
+            y_mm[tr],
+            xt[va],
+            y_mm[va],
+            t_mean,
+            t_std,
+            epochs=epochs,
+            patience=patience,
+            lr=lr,
+            batch=batch,
+            seed=seed * 100 + k,
+            desc=f"fold {k + 1}/{len(splits)}",
+            progress=progress,
+            weight=weight,
+        )
+        with torch.no_grad():
+            err = (net(xt[va]) * t_std + t_mean - y_mm[va]).abs().numpy()
+        records.append(
+            {
+                "fold": k,
+                "val_loss": val,
+                "loss": loss,
+                "best_epoch": ep,
+                "epochs_run": len(hist),
+                "val_within_1mm": [float(np.mean(err[:, j] <= 1.0)) for j in range(3)],
+            }
+        )
+        history.append(hist)
+        if val < best_val:
+            best_val = val
+            res = TrainResult(
+                net=net,
+                input_scale=torch.from_numpy(scale.astype(np.float32)),
+                input_mean=torch.zeros(12),
+                target_mean=t_mean,
+                target_std=t_std,
+                best_fold=k,
+            )
+    if res is None:
+        raise RuntimeError("training produced no model")
+    res.folds, res.history = records, history
+    return res
+
+
+def train_ref27(
+    u: NDArray[np.float32],
+    y_m: NDArray[np.float64],
+    *,
+    folds: int = 5,
+    epochs: int = 300,
+    patience: int = 25,
+    lr: float = 3e-3,
+    batch: int = 32,
+    hidden: int = 32,
+    seed: int = 0,
+    progress: bool = False,
+) -> TrainResult:
+    """Train the ref. [27] baseline on its five inputs ``u`` (n, 5) with the same protocol."""
+    mean = u.mean(0)
+    std = u.std(0) + 1e-6
+    ut = torch.from_numpy(((u - mean) / std).astype(np.float32))
+    y_mm = torch.from_numpy((y_m * 1000.0).astype(np.float32))
+    t_mean, t_std = y_mm.mean(0), y_mm.std(0).clamp_min(1e-3)
+    res: TrainResult | None = None
+    best_val = math.inf
+    records = []
+    for k, (tr, va) in enumerate(kfold_indices(u.shape[0], folds, seed)):
+        torch.manual_seed(seed * 100 + k)
+        net: torch.nn.Module = Ref27Net(hidden)
+        net, val, ep, hist = _fit(
+            net,
+            ut[tr],
+            y_mm[tr],
+            ut[va],
+            y_mm[va],
+            t_mean,
+            t_std,
+            epochs=epochs,
+            patience=patience,
+            lr=lr,
+            batch=batch,
+            seed=seed * 100 + k,
+            desc=f"ref27 fold {k + 1}",
+            progress=progress,
+        )
+        records.append({"fold": k, "val_loss": val, "best_epoch": ep})
+        if val < best_val:
+            best_val = val
+            res = TrainResult(
+                net=net,
+                input_scale=torch.from_numpy(std.astype(np.float32)),
+                input_mean=torch.from_numpy(mean.astype(np.float32)),
+                target_mean=t_mean,
+                target_std=t_std,
+                best_fold=k,
+            )
+    if res is None:
+        raise RuntimeError("training produced no model")
+    res.folds = records
+    return res

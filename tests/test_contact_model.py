@@ -1,0 +1,173 @@
+"""CNN shape (Table II), Eq. 4 loss, training on a tiny subset, checkpoints, the estimator."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from monitor.contact.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from monitor.contact.estimator import ContactEstimate, ContactEstimator
+from monitor.contact.features import feature_length
+from monitor.contact.model import TwoBranchCNN, map_side
+from monitor.contact.training import eq4_loss, kfold_indices, split_indices, train_cnn
+from monitor.status import Level
+
+
+def test_table_ii_shapes_for_paper_n() -> None:
+    # the paper's N = 852 gives a 72 x 72 map here (6 * 852 > 71^2); a 71 x 71 map gives Table II exactly
+    torch.set_num_threads(1)
+    block = TwoBranchCNN(840).ft_branch.conv
+    assert map_side(840) == 71
+    y = torch.zeros(1, 1, 71, 71)
+    shapes = []
+    for layer in block:
+        y = layer(y)
+        shapes.append(tuple(y.shape[1:]))
+    assert shapes == [(16, 71, 71), (16, 71, 71), (16, 35, 35), (32, 35, 35), (32, 35, 35), (32, 17, 17)]
+    assert sum(p.numel() for p in block[0].parameters()) == 160
+    assert sum(p.numel() for p in block[3].parameters()) == 4640
+
+
+def test_forward_shape_and_validation() -> None:
+    torch.set_num_threads(1)
+    n = feature_length()
+    net = TwoBranchCNN(n)
+    assert net(torch.zeros(2, 12, n)).shape == (2, 3)
+    with pytest.raises(ValueError, match="expected input"):
+        net(torch.zeros(2, 11, n))
+
+
+def test_eq4_loss_closed_form() -> None:
+    p = torch.tensor([[1.0, 2.0, 3.0], [0.0, 0.0, 0.0]])
+    t = torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    assert float(eq4_loss(p, t)) == pytest.approx((1 + 4 + 9 + 3) / 2)
+
+
+def test_splits() -> None:
+    modes = ["a"] * 50 + ["b"] * 30
+    tr, te = split_indices(modes, 0.2, seed=1)
+    assert te.size == 16 and np.intersect1d(tr, te).size == 0 and tr.size + te.size == 80
+    folds = kfold_indices(20, 5, seed=0)
+    assert len(folds) == 5 and sorted(np.concatenate([v for _, v in folds]).tolist()) == list(range(20))
+
+
+def _toy(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    nf = 24
+    x = rng.normal(0, 0.1, (n, 12, nf)).astype(np.float32)
+    amp = rng.uniform(0.5, 2.0, n)
+    pattern = np.sin(np.arange(nf) / 3.0)
+    x[:, 2, :] += (amp[:, None] * pattern[None, :]).astype(np.float32)  # F/T half: z-force amplitude
+    x[:, 7, :] += ((2.5 - amp)[:, None] * pattern[None, :]).astype(np.float32)  # IMU half
+    # a trivial case: H grows with the amplitude, D1 is constant, D2 falls with it
+    y = np.stack([0.002 + 0.004 * amp, np.full(n, 0.003), 0.02 - 0.006 * amp], axis=1)
+    return x, y
+
+
+def test_learning_happens_on_tiny_set() -> None:
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    x, y = _toy(96, rng)
+    res = train_cnn(x, y, folds=2, epochs=15, patience=15, lr=3e-3, hidden=16, seed=0, progress=False)
+    hist = res.history[res.best_fold]
+    assert hist[-1] < 0.2 * hist[0]  # training loss falls
+    xt = torch.from_numpy(x / res.input_scale.numpy()[None, :, None])
+    with torch.no_grad():
+        pred = (res.net(xt) * res.target_std + res.target_mean).numpy() / 1000.0
+    assert np.mean(np.abs(pred[:, 1] - 0.003)) < 3e-4  # constant D1 learned
+    assert np.corrcoef(pred[:, 0], y[:, 0])[0, 1] > 0.9  # H follows the force amplitude
+    assert np.corrcoef(pred[:, 2], y[:, 2])[0, 1] > 0.9
+
+
+def _save_small(path, n_features: int = 40) -> TwoBranchCNN:
+    net = TwoBranchCNN(n_features, hidden=8)
+    save_checkpoint(
+        path,
+        net,
+        "two_branch_cnn",
+        input_scale=torch.ones(12),
+        input_mean=torch.zeros(12),
+        target_mean=torch.zeros(3),
+        target_std=torch.ones(3),
+        meta={"n_features": n_features, "hidden": 8, "max_segment": 320},
+    )
+    return net
+
+
+def test_checkpoint_roundtrip_and_tamper(tmp_path) -> None:
+    p = tmp_path / "m.safetensors"
+    net = _save_small(p)
+    m = load_checkpoint(p)
+    x = torch.randn(2, 12, 40)
+    with torch.no_grad():
+        torch.testing.assert_close(m.net(x), net.eval()(x))
+    raw = bytearray(p.read_bytes())
+    raw[-5] ^= 0xFF  # flip a weight byte
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match="integrity"):
+        load_checkpoint(bad)
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(b"\x00" * 64)
+    with pytest.raises(CheckpointError, match="not a readable"):
+        load_checkpoint(junk)
+
+
+def test_checkpoint_wrong_shape(tmp_path) -> None:
+    from safetensors.torch import save_file
+
+    from monitor.contact.checkpoint import FORMAT, tensor_digest
+
+    p = tmp_path / "m.safetensors"
+    _save_small(p, 40)
+    m = load_checkpoint(p)
+    tensors = {f"net.{k}": v for k, v in m.net.state_dict().items()}
+    tensors["net.head.weight"] = torch.zeros(3, 5)  # wrong shape, but a consistent hash
+    tensors.update(
+        {
+            "norm.input_scale": torch.ones(12),
+            "norm.input_mean": torch.zeros(12),
+            "norm.target_mean": torch.zeros(3),
+            "norm.target_std": torch.ones(3),
+        }
+    )
+    q = tmp_path / "w.safetensors"
+    save_file(
+        tensors,
+        str(q),
+        metadata={
+            "format": FORMAT,
+            "kind": "two_branch_cnn",
+            "meta": '{"n_features": 40, "hidden": 8, "max_segment": 320}',
+            "sha256": tensor_digest(tensors),
+        },
+    )
+    with pytest.raises(CheckpointError, match="shape"):
+        load_checkpoint(q)
+
+
+def test_shipped_estimator_and_bad_input() -> None:
+    from monitor.sim.impacts import ImpactSpec, simulate_impacts
+
+    torch.set_num_threads(1)
+    est = ContactEstimator()  # the shipped checkpoint
+    imp = simulate_impacts([ImpactSpec("planar_foot", "garnet_sand", 0.0, 0.0, 0.1, 40.0)], seed=11)[0]
+    r = est.predict(imp.ft, imp.imu)
+    assert r.level is Level.OK and r.H_m is not None
+    assert abs(r.H_m - imp.sinkage_m) < 3e-3  # a sane estimate (accuracy lives in docs/accuracy.md)
+    bad = imp.ft.copy()
+    bad[50, 1] = np.nan
+    assert est.predict(bad, imp.imu).level is Level.ERROR
+    assert "NaN" in est.predict(bad, imp.imu).reason
+    assert est.predict(imp.ft[:20], imp.imu[:40]).level is Level.ERROR
+    flat = imp.ft.copy()
+    flat[:, 2] = np.median(flat[:20, 2])
+    r = est.predict(flat, imp.imu)
+    assert r.level is Level.ERROR and "no contact" in r.reason
+    with pytest.raises(ValueError, match=r"\(n, 6\)"):
+        est.predict(imp.ft[:, :4], imp.imu)
+    with pytest.raises(ValueError, match="carries no values"):
+        ContactEstimate(1.0, 1.0, 1.0, Level.ERROR, "x")
+    assert not math.isnan(float(est.predict(imp.ft, imp.imu).D2_m or 0.0))
