@@ -13,12 +13,13 @@ from monitor.indicators import CurrentIndicator, EncoderIndicator, GyroIndicator
 from monitor.indicators.systems import ENCODER_RULES, GYRO_RULES
 from monitor.status import Level
 
-@functools.lru_cache(maxsize=None)
+
+@functools.cache
 def _cached(cls, rover):
     return cls(rover)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _ci(rover, soil):
     return CurrentIndicator(rover, soil)
 
@@ -222,3 +223,28 @@ def test_ci_excluded_wheels(fluffy, dry_sand):
 def test_bad_input_raises(fluffy, dry_sand, call, match):
     with pytest.raises(ValueError, match=match):
         call(fluffy, dry_sand)
+
+
+def test_ci_fast_imax_equals_the_equations(fluffy, husky, dry_sand):
+    """The per-sample I_max path against the documented closed forms of monitor.indicators.equations."""
+    from monitor.config import load_soil
+    from monitor.indicators import equations as eq
+
+    for rover, soil in ((fluffy, dry_sand), (husky, load_soil("high_traction")), (fluffy, load_soil("loose_sand"))):
+        ci = CurrentIndicator(rover, soil)
+        for pitch, roll in ((0.0, 0.0), (0.2, -0.05), (-0.3, 0.1)):
+            got = ci.max_traction_current_a(pitch, roll)
+            for j, mid in enumerate(ci.motor_ids):
+                motor = rover.motor(mid)
+                torque = 0.0
+                for w in (w for w in rover.wheels if w.motor == mid):
+                    load = rover.mass_kg * 9.80665 * w.load_fraction * math.cos(pitch) * math.cos(roll)
+                    z = max(eq.bekker_static_sinkage(load, w.width_m, w.radius_m, soil.sinkage_exponent, soil.k_c,
+                                                     soil.k_phi), rover.current.min_sinkage_m)
+                    area = eq.contact_patch_area(z, w.width_m, w.radius_m)
+                    f = eq.max_tractive_force(area, soil.cohesion_pa, load, soil.friction_angle_rad)
+                    f *= eq.shear_mobilization(1.0, area / w.width_m, soil.shear_modulus_m)
+                    torque += f * w.radius_m
+                expected = eq.max_traction_current(torque, 1.0, motor.gear_ratio, motor.torque_constant_nm_a,
+                                                   motor.efficiency, motor.no_load_current_a)
+                assert got[j] == pytest.approx(expected, rel=1e-12)

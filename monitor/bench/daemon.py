@@ -27,7 +27,6 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -80,26 +79,25 @@ print(json.dumps({"aws": aws, "hop": hop}), flush=True)
 """
 
 
-def _camera_setup(n: int) -> tuple[list[str], list[bytes]]:
-    """Calibration files and JPEG frames for ``n`` cameras from the wheel-camera renderer."""
-    from monitor.config import config_dir
-
-    cams = sorted((config_dir() / "cameras").glob("*.toml"))
-    if not cams:
-        raise SystemExit("--cameras needs a calibration in configs/cameras/")
+def _camera_setup(n: int, tmpdir: Path) -> tuple[list[str], list[bytes]]:
+    """Calibration files and 640x480 JPEG frames for ``n`` cameras, from the wheel-camera renderer."""
     import cv2
 
-    from monitor.sinkage import load_calibration
-    from monitor.sim import wheel_camera
+    from monitor.sim.wheel_camera import random_scene, render_wheel_image, scene_calibration
+    from monitor.sinkage import calibration_to_toml
 
-    frames = []
+    rng = np.random.default_rng(0)
+    paths, frames = [], []
     for i in range(n):
-        calib = load_calibration(cams[i % len(cams)])
-        img = wheel_camera.render_frame(calib, sinkage_m=0.01, seed=i) if hasattr(wheel_camera, "render_frame") \
-            else np.full((480, 640), 128, np.uint8)
-        ok, buf = cv2.imencode(".jpg", img)
+        scene = random_scene(rng, geometry="paper", width_px=640, height_px=480)
+        path = tmpdir / f"slipmon-bench-cam{i}.toml"
+        path.write_text(calibration_to_toml(scene_calibration(scene)))
+        ok, buf = cv2.imencode(".jpg", render_wheel_image(scene), [cv2.IMWRITE_JPEG_QUALITY, 90])
+        if not ok:
+            raise SystemExit("cannot encode a camera frame")
+        paths.append(str(path))
         frames.append(buf.tobytes())
-    return [str(c) for c in cams[:n]], frames
+    return paths, frames
 
 
 def run(args: argparse.Namespace) -> int:
@@ -115,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     port = free_port()
     prefix = "bench"
     daemon_cfg = Path(os.environ.get("TMPDIR", "/tmp")) / f"slipmon-bench-{port}.toml"
-    cams, frames = _camera_setup(args.cameras) if args.cameras else ([], [])
+    cams, frames = _camera_setup(args.cameras, daemon_cfg.parent) if args.cameras else ([], [])
     wheel_ids = list(rover.wheel_ids)
     lines = [f'prefix = "{prefix}"', 'rover = "fluffy"', 'soil = "dry_sand"', "[zenoh]",
              f'listen = ["tcp/127.0.0.1:{port}"]', "[limits]", "queue_depth = 65536", "[cameras]"]
@@ -219,6 +217,8 @@ def run(args: argparse.Namespace) -> int:
         daemon.terminate()
         daemon.communicate(timeout=10)
         daemon_cfg.unlink(missing_ok=True)
+        for c in cams:
+            Path(c).unlink(missing_ok=True)
 
     def pct(x: list[float], q: float) -> float:
         return float(np.percentile(np.array(x) * 1e3, q)) if x else math.nan

@@ -63,6 +63,20 @@ class CurrentIndicator:
         self._wheels = [[(w.load_fraction, w.width_m, w.radius_m) for w in rover.wheels if w.motor == m]
                         for m in included]
         self._motors = [rover.motor(m) for m in included]
+        # per wheel: weight [N], b, R, Bekker coefficient and exponent, b R, 1/K (validated once here)
+        n, stiffness = soil.sinkage_exponent, None
+        self._tan_phi = math.tan(soil.friction_angle_rad)
+        self._wheel_consts = []
+        for wheels in self._wheels:
+            consts = []
+            for load_fraction, width, radius in wheels:
+                stiffness = soil.k_c + width * soil.k_phi
+                if stiffness <= 0 or n >= 3:
+                    raise ValueError(f"soil {soil.name!r}: k_c + b k_phi must be > 0 and n < 3 for the CI")
+                consts.append((rover.mass_kg * GRAVITY_M_S2 * load_fraction, width, radius,
+                               3.0 / ((3.0 - n) * stiffness * math.sqrt(2.0 * radius)), 2.0 / (2.0 * n + 1.0),
+                               width * radius, 1.0 / soil.shear_modulus_m))
+            self._wheel_consts.append(consts)
         membership = self.settings.membership
         self._u = np.array([membership[0], 1.0, membership[1]])
         self._mu = np.array([1.0, 0.5, 0.0])
@@ -71,33 +85,34 @@ class CurrentIndicator:
                                roll_rad: float | FloatArray = 0.0) -> FloatArray:
         """I_max per included motor [A] at the given attitude (measured values where configured).
 
-        Scalars give shape (n_motors,); arrays of B attitudes give (B, n_motors).
+        Scalars give shape (n_motors,); arrays of B attitudes give (B, n_motors). The same
+        equations as :mod:`monitor.indicators.equations` (tested equal), with the per-wheel
+        constants and the validation done once at construction: this runs per sample.
         """
         pitch = np.asarray(pitch_rad, dtype=np.float64)
         roll = np.asarray(roll_rad, dtype=np.float64)
-        if not (np.all(np.isfinite(pitch)) and np.all(np.isfinite(roll))):
+        if not (np.isfinite(pitch).all() and np.isfinite(roll).all()):
             raise ValueError("pitch_rad/roll_rad: non-finite value (NaN or inf)")
         tilt = np.maximum(np.cos(pitch) * np.cos(roll), 0.0)
-        soil = self.soil
         cols = []
-        for j, (wheels, motor) in enumerate(zip(self._wheels, self._motors, strict=True)):
+        for j, wheels in enumerate(self._wheel_consts):
             if math.isfinite(self._measured[j]):
                 cols.append(np.full(tilt.shape, self._measured[j]))
                 continue
             torque = np.zeros(tilt.shape)
-            for load_fraction, width, radius in wheels:
-                w_n = self.rover.mass_kg * GRAVITY_M_S2 * load_fraction * tilt
-                z = np.maximum(eq.bekker_static_sinkage(w_n, width, radius, soil.sinkage_exponent, soil.k_c,
-                                                        soil.k_phi), self.settings.min_sinkage_m)
-                area = eq.contact_patch_area(z, width, radius)
-                force = eq.max_tractive_force(area, soil.cohesion_pa, w_n, soil.friction_angle_rad)
+            for weight_n, width, radius, sink_coef, sink_exp, area_coef, k_ratio in wheels:
+                w_n = weight_n * tilt
+                z = np.maximum((w_n * sink_coef) ** sink_exp, self.settings.min_sinkage_m)  # Bekker static sinkage
+                theta0 = np.arccos(1.0 - np.minimum(z, radius) / radius)
+                area = area_coef * theta0                                                  # b R theta0
+                force = area * self.soil.cohesion_pa + w_n * self._tan_phi                 # Eq. 2
                 if self.settings.full_slip_shear:
-                    length = area / width
-                    force = force * eq.shear_mobilization(1.0, length, soil.shear_modulus_m)
+                    jj = radius * theta0 * k_ratio                                         # s l / K at s = 1
+                    force = force * np.where(jj > 1e-12, 1.0 - (1.0 - np.exp(-jj)) / np.where(jj > 1e-12, jj, 1.0),
+                                             0.5 * jj)
                 torque = torque + force * radius
-            # rim torque -> motor current (the radius is already folded into the torque: pass 1 m)
-            cols.append(np.asarray(eq.max_traction_current(torque, 1.0, motor.gear_ratio, motor.torque_constant_nm_a,
-                                                           motor.efficiency, motor.no_load_current_a)))
+            m = self._motors[j]
+            cols.append(torque / (m.gear_ratio * m.efficiency) / m.torque_constant_nm_a + m.no_load_current_a)
         return np.stack(cols, axis=-1)
 
     def margins(self, current_a: FloatArray, pitch_rad: FloatArray, i_max_a: FloatArray) -> FloatArray:
