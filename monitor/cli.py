@@ -24,6 +24,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "monitor.service.cli",
     "monitor.bench.cli",
     "monitor.sim.cli",
+    "monitor.evaluate.cli",
     "monitor.contact.cli",
     "monitor.sinkage.cli",
 )
@@ -41,6 +42,9 @@ COMMAND_INDEX: dict[str, str] = {
     "replay": "monitor.service.cli",
     "bench": "monitor.bench.cli",
     "sim": "monitor.sim.cli",
+    "evaluate": "monitor.evaluate.cli",
+    "simulate": "monitor.evaluate.cli",
+    "import-borealtc": "monitor.evaluate.cli",
     "contact": "monitor.contact.cli",
     "sinkage": "monitor.sinkage.cli",
     "evaluate-sinkage": "monitor.sinkage.cli",

@@ -174,7 +174,9 @@ def replay(settings: ZenohSettings, log_path: str | Path, prefix: str = "rover",
     topic_key = {"wheels": keys.wheels, "imu": keys.imu, "cmd": keys.cmd}
     n = 0
     with zenoh.open(zenoh_config(settings)) as session:
-        pubs = {name: session.declare_publisher(k) for name, k in topic_key.items()}
+        # BLOCK: a replay must not lose messages to congestion (live sensors would rather drop)
+        pubs = {name: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
+                for name, k in topic_key.items()}
         deadline = time.monotonic() + wait_for_subscribers_s
         while not pubs["wheels"].matching_status.matching and time.monotonic() < deadline and not stop.is_set():
             time.sleep(0.01)

@@ -8,6 +8,7 @@ from typing import Any
 
 # Each module exposes ``register_sim(subparsers)`` adding one ``slipmon sim <name>`` command.
 SIM_COMMAND_MODULES: tuple[str, ...] = (
+    "monitor.sim.terramechanics_check",
     "monitor.sim.impacts",
     "monitor.sim.wheel_camera",
 )
