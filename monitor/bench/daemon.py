@@ -122,7 +122,10 @@ def run(args: argparse.Namespace) -> int:
         lines.insert(3, "legs = [" + ", ".join(f'"leg{i}"' for i in range(args.legs)) + "]")
     daemon_cfg.write_text("\n".join(lines) + "\n")
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    daemon = subprocess.Popen([sys.executable, "-m", "monitor", "run", "--config", str(daemon_cfg)],
+    # SLIPMON_BENCH_PROFILE=FILE: run the daemon under cProfile (main thread) for a look inside
+    prof_out = os.environ.get("SLIPMON_BENCH_PROFILE")
+    prof = ["-m", "cProfile", "-o", prof_out] if prof_out else []
+    daemon = subprocess.Popen([sys.executable, *prof, "-m", "monitor", "run", "--config", str(daemon_cfg)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     sub = None
     try:

@@ -57,7 +57,12 @@ class AwsStatus:
     indicators: Mapping[str, IndicatorStatus]
     reason: str = ""
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self, values: bool = True) -> dict[str, Any]:
+        """JSON form; ``values=False`` leaves out each indicator's input values (the AWS topic)."""
+        inds = {k: v.to_dict() for k, v in self.indicators.items()}
+        if not values:
+            for d in inds.values():
+                d.pop("values")
         return {
             "stamp_s": self.stamp_s,
             "state": self.state,
@@ -66,7 +71,7 @@ class AwsStatus:
             "smoothed_confidence": self.smoothed_confidence,
             "level": self.level.name,
             "reason": self.reason,
-            "indicators": {k: v.to_dict() for k, v in self.indicators.items()},
+            "indicators": inds,
         }
 
 

@@ -387,7 +387,9 @@ class Daemon:
     def _publish_status(self, status: AwsStatus) -> None:
         self._last_status = status
         try:
-            self._pub["aws"](json.dumps(status.to_dict(), allow_nan=False).encode())
+            # the AWS topic carries each indicator's confidence, flag and level; the input values
+            # travel once, on <prefix>/slipmon/indicator/<name>
+            self._pub["aws"](json.dumps(status.to_dict(values=False), allow_nan=False).encode())
             self.published["aws"] += 1
             if self.config.publish_indicators:
                 for name, ind in status.indicators.items():

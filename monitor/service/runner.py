@@ -13,6 +13,7 @@ import json
 import logging
 import math
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -28,6 +29,7 @@ __all__ = ["run_daemon", "query_status", "record", "replay", "client_settings", 
 log = logging.getLogger("slipmon.service")
 
 REORDER_S = 0.5  # how long ``record`` holds messages to put them in stamp order
+SWITCH_INTERVAL_S = 0.0005  # GIL switch interval in the daemon process
 
 
 def install_signal_handlers(stop: threading.Event) -> None:
@@ -43,6 +45,9 @@ def run_daemon(config: DaemonConfig, stop: threading.Event | None = None,
                ready: Callable[[Daemon], None] | None = None) -> int:
     """Run until ``stop`` is set (by a signal when run from the CLI). Returns an exit code."""
     stop = stop or threading.Event()
+    # Zenoh calls our callbacks from its own threads, which must take the GIL from the main
+    # loop: a short switch interval (default 5 ms) keeps the put -> flag latency sub-millisecond.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     transport = ZenohTransport(config.zenoh)
     daemon: Daemon | None = None
     try:
