@@ -12,12 +12,11 @@ from __future__ import annotations
 
 import math
 import os
+import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 __all__ = [
     "ConfigError",
@@ -35,6 +34,7 @@ __all__ = [
     "rover_from_dict",
     "soil_from_dict",
     "resolve_config_path",
+    "read_toml",
 ]
 
 GRAVITY_M_S2 = 9.80665
@@ -75,7 +75,8 @@ def resolve_config_path(name_or_path: str | os.PathLike[str], kind: str) -> Path
     return candidate
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
+def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Parse a TOML file; unreadable or invalid files raise :class:`ConfigError` naming the file."""
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
@@ -469,7 +470,7 @@ def _smoothing_cfg(d: Any, where: str) -> SmoothingConfig:
 def load_rover(name_or_path: str | os.PathLike[str]) -> RoverConfig:
     """Load a rover config by path or shipped name (``fluffy``, ``husky``)."""
     path = resolve_config_path(name_or_path, "rovers")
-    return rover_from_dict(_read_toml(path), str(path))
+    return rover_from_dict(read_toml(path), str(path))
 
 
 # ----------------------------------------------------------------------------- soil
@@ -516,4 +517,4 @@ def soil_from_dict(d: Mapping[str, Any], source: str = "<soil>") -> SoilConfig:
 def load_soil(name_or_path: str | os.PathLike[str]) -> SoilConfig:
     """Load a soil config by path or shipped name (``dry_sand``, ``loose_sand``, ...)."""
     path = resolve_config_path(name_or_path, "soils")
-    return soil_from_dict(_read_toml(path), str(path))
+    return soil_from_dict(read_toml(path), str(path))

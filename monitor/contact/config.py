@@ -12,9 +12,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
-from monitor.config import ConfigError, config_dir
+from monitor.config import ConfigError, config_dir, read_toml
 
 __all__ = [
     "WheelLegConfig",
@@ -31,13 +29,7 @@ def contact_config_dir() -> Path:
 
 
 def _read(path: Path) -> dict[str, Any]:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: invalid TOML: {e}") from e
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e}") from e
+    return read_toml(path)
 
 
 def _number(d: Mapping[str, Any], key: str, where: str, minimum: float | None = None, strict: bool = False) -> float:

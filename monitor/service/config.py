@@ -7,13 +7,12 @@ multicast scouting off.
 from __future__ import annotations
 
 import os
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from monitor.config import ConfigError
+from monitor.config import ConfigError, read_toml
 
 __all__ = ["ZenohSettings", "DaemonConfig", "load_daemon_config", "daemon_config_from_dict", "Keys"]
 
@@ -200,11 +199,5 @@ def load_daemon_config(path: str | os.PathLike[str] | None) -> DaemonConfig:
     if path is None:
         return DaemonConfig()
     p = Path(path)
-    try:
-        with open(p, "rb") as f:
-            d = tomllib.load(f)
-    except OSError as e:
-        raise ConfigError(f"{p}: cannot read: {e}") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: invalid TOML: {e}") from e
+    d = read_toml(p)
     return daemon_config_from_dict(d, str(p))
