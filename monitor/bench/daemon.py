@@ -38,6 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--load", type=float, default=1.0, help="rate multiplier (default 1 = nominal)")
     p.add_argument("--cameras", type=int, default=0, help="camera streams at 15 Hz (needs VSE calibrations)")
     p.add_argument("--legs", type=int, default=0, help="wheel-leg F/T 200 Hz + IMU 400 Hz streams")
+    p.add_argument("--no-indicators", action="store_true", help="daemon does not publish the indicator topics")
     p.add_argument("--json", action="store_true")
 
 
@@ -116,7 +117,8 @@ def run(args: argparse.Namespace) -> int:
     cams, frames = _camera_setup(args.cameras, daemon_cfg.parent) if args.cameras else ([], [])
     wheel_ids = list(rover.wheel_ids)
     lines = [f'prefix = "{prefix}"', 'rover = "fluffy"', 'soil = "dry_sand"', "[zenoh]",
-             f'listen = ["tcp/127.0.0.1:{port}"]', "[limits]", "queue_depth = 65536", "[cameras]"]
+             f'listen = ["tcp/127.0.0.1:{port}"]', "[limits]", "queue_depth = 65536",
+             "[publish]", f"indicators = {'false' if args.no_indicators else 'true'}", "[cameras]"]
     lines += [f'{wheel_ids[i]} = "{c}"' for i, c in enumerate(cams)]
     if args.legs:
         lines.insert(3, "legs = [" + ", ".join(f'"leg{i}"' for i in range(args.legs)) + "]")
