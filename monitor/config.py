@@ -35,6 +35,7 @@ __all__ = [
     "soil_from_dict",
     "resolve_config_path",
     "read_toml",
+    "number",
 ]
 
 GRAVITY_M_S2 = 9.80665
@@ -86,7 +87,7 @@ def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise ConfigError(f"{path}: cannot read: {e}") from e
 
 
-def _num(d: Mapping[str, Any], key: str, where: str, *, default: float | None = None,
+def number(d: Mapping[str, Any], key: str, where: str, *, default: float | None = None,
          minimum: float | None = None, maximum: float | None = None, strict_min: bool = False) -> float:
     if key not in d:
         if default is None:
@@ -113,9 +114,9 @@ def _angle(d: Mapping[str, Any], key: str, where: str, *, default_rad: float | N
     if rad_key in d and deg_key in d:
         raise ConfigError(f"{where}: give {rad_key} or {deg_key}, not both")
     if deg_key in d:
-        v = math.radians(_num(d, deg_key, where))
+        v = math.radians(number(d, deg_key, where))
     elif rad_key in d:
-        v = _num(d, rad_key, where)
+        v = number(d, rad_key, where)
     elif default_rad is not None:
         v = default_rad
     else:
@@ -307,10 +308,10 @@ def _motor(d: Mapping[str, Any], where: str, default: Mapping[str, Any] | None =
     _check_keys(merged, _MOTOR_KEYS, where)
     return MotorConfig(
         id=motor_id if motor_id is not None else _str(merged, "id", where),
-        torque_constant_nm_a=_num(merged, "torque_constant_nm_a", where, minimum=0.0, strict_min=True),
-        gear_ratio=_num(merged, "gear_ratio", where, minimum=0.0, strict_min=True),
-        efficiency=_num(merged, "efficiency", where, minimum=0.0, maximum=1.0, strict_min=True),
-        no_load_current_a=_num(merged, "no_load_current_a", where, minimum=0.0),
+        torque_constant_nm_a=number(merged, "torque_constant_nm_a", where, minimum=0.0, strict_min=True),
+        gear_ratio=number(merged, "gear_ratio", where, minimum=0.0, strict_min=True),
+        efficiency=number(merged, "efficiency", where, minimum=0.0, maximum=1.0, strict_min=True),
+        no_load_current_a=number(merged, "no_load_current_a", where, minimum=0.0),
     )
 
 
@@ -320,11 +321,11 @@ def rover_from_dict(d: Mapping[str, Any], source: str = "<rover>") -> RoverConfi
                     "effective_track_width_m", "imu_sample_period_s", "motor", "motors", "wheels", "indicators", "smoothing",
                     "source"}, source)
     name = _str(d, "name", source)
-    mass = _num(d, "mass_kg", source, minimum=0.0, strict_min=True)
-    period = _num(d, "sample_period_s", source, minimum=0.0, strict_min=True)
-    imu_period = _num(d, "imu_sample_period_s", source, default=period, minimum=0.0, strict_min=True)
-    b = _num(d, "track_width_m", source, minimum=0.0, strict_min=True)
-    b_eff = _num(d, "effective_track_width_m", source, default=b, minimum=0.0, strict_min=True)
+    mass = number(d, "mass_kg", source, minimum=0.0, strict_min=True)
+    period = number(d, "sample_period_s", source, minimum=0.0, strict_min=True)
+    imu_period = number(d, "imu_sample_period_s", source, default=period, minimum=0.0, strict_min=True)
+    b = number(d, "track_width_m", source, minimum=0.0, strict_min=True)
+    b_eff = number(d, "effective_track_width_m", source, default=b, minimum=0.0, strict_min=True)
 
     raw_wheels = d.get("wheels")
     if not isinstance(raw_wheels, list) or not raw_wheels:
@@ -366,13 +367,13 @@ def rover_from_dict(d: Mapping[str, Any], source: str = "<rover>") -> RoverConfi
             side=side,
             axle=_str(w, "axle", where, choices=AXLES),
             position_m=(float(pos[0]), float(pos[1]), float(pos[2])),
-            radius_m=_num(w, "radius_m", where, minimum=0.0, strict_min=True),
-            width_m=_num(w, "width_m", where, minimum=0.0, strict_min=True),
+            radius_m=number(w, "radius_m", where, minimum=0.0, strict_min=True),
+            width_m=number(w, "width_m", where, minimum=0.0, strict_min=True),
             steerable=_bool(w, "steerable", where, False),
             motor=_str(w, "motor", where, default=wid),
-            load_fraction=_num(w, "load_fraction", where, minimum=0.0, maximum=1.0),
+            load_fraction=number(w, "load_fraction", where, minimum=0.0, maximum=1.0),
             current_indicator=_bool(w, "current_indicator", where, True),
-            encoder_counts_per_rev=_num(w, "encoder_counts_per_rev", where, default=4096.0,
+            encoder_counts_per_rev=number(w, "encoder_counts_per_rev", where, default=4096.0,
                                         minimum=0.0, strict_min=True),
         ))
     total = sum(w.load_fraction for w in wheels)
@@ -419,7 +420,7 @@ def _speed_memberships(d: Any, where: str, cls: type[Any]) -> Any:
     if large[2] <= 0:
         raise ConfigError(f"{where}.large: upper break point must be > 0")
     return cls(small=small, large=large,
-               min_reference_speed_m_s=_num(d, "min_reference_speed_m_s", where,
+               min_reference_speed_m_s=number(d, "min_reference_speed_m_s", where,
                                             default=base.min_reference_speed_m_s, minimum=0.0,
                                             strict_min=True))
 
@@ -431,9 +432,9 @@ def _current_cfg(d: Any, where: str, motor_ids: set[str]) -> CurrentIndicatorCon
                     "min_sinkage_m", "full_slip_shear"}, where)
     base = CurrentIndicatorConfig()
     if "c_theta_a_deg" in d:
-        c_theta = _num(d, "c_theta_a_deg", where, minimum=0.0) * 180.0 / math.pi  # A/deg -> A/rad
+        c_theta = number(d, "c_theta_a_deg", where, minimum=0.0) * 180.0 / math.pi  # A/deg -> A/rad
     else:
-        c_theta = _num(d, "c_theta_a_rad", where, default=base.c_theta_a_rad, minimum=0.0)
+        c_theta = number(d, "c_theta_a_rad", where, default=base.c_theta_a_rad, minimum=0.0)
     mem = _points(d, "membership", where, base.membership, 2)
     if not (mem[0] < 1.0 < mem[1]):
         raise ConfigError(f"{where}.membership: need u_full < 1 < u_zero, got {list(mem)}")
@@ -446,14 +447,14 @@ def _current_cfg(d: Any, where: str, motor_ids: set[str]) -> CurrentIndicatorCon
         for k in imax:
             if k not in motor_ids:
                 raise ConfigError(f"{where}.max_traction_current_a: unknown motor id {k!r}")
-            imax_map[k] = _num(imax, k, f"{where}.max_traction_current_a", minimum=0.0, strict_min=True)
+            imax_map[k] = number(imax, k, f"{where}.max_traction_current_a", minimum=0.0, strict_min=True)
     return CurrentIndicatorConfig(
-        delta_fraction=_num(d, "delta_fraction", where, default=base.delta_fraction, minimum=0.0,
+        delta_fraction=number(d, "delta_fraction", where, default=base.delta_fraction, minimum=0.0,
                             strict_min=True),
         c_theta_a_rad=c_theta,
         membership=(mem[0], mem[1]),
         max_traction_current_a=imax_map,
-        min_sinkage_m=_num(d, "min_sinkage_m", where, default=base.min_sinkage_m, minimum=0.0, strict_min=True),
+        min_sinkage_m=number(d, "min_sinkage_m", where, default=base.min_sinkage_m, minimum=0.0, strict_min=True),
         full_slip_shear=_bool(d, "full_slip_shear", where, base.full_slip_shear),
     )
 
@@ -463,7 +464,7 @@ def _smoothing_cfg(d: Any, where: str) -> SmoothingConfig:
         raise ConfigError(f"{where}: expected a table")
     base = SmoothingConfig()
     _check_keys(d, set(base.__dataclass_fields__), where)
-    return SmoothingConfig(**{k: _num(d, k, where, default=getattr(base, k), minimum=0.0, strict_min=True)
+    return SmoothingConfig(**{k: number(d, k, where, default=getattr(base, k), minimum=0.0, strict_min=True)
                               for k in base.__dataclass_fields__})
 
 
@@ -503,13 +504,13 @@ def soil_from_dict(d: Mapping[str, Any], source: str = "<soil>") -> SoilConfig:
     return SoilConfig(
         name=_str(d, "name", source),
         description=str(d.get("description", "")),
-        cohesion_pa=_num(d, "cohesion_pa", source, minimum=0.0),
+        cohesion_pa=number(d, "cohesion_pa", source, minimum=0.0),
         friction_angle_rad=_angle(d, "friction_angle", source, minimum_rad=0.0, maximum_rad=math.radians(60)),
-        shear_modulus_m=_num(d, "shear_modulus_m", source, minimum=0.0, strict_min=True),
-        sinkage_exponent=_num(d, "sinkage_exponent", source, minimum=0.0, maximum=2.9, strict_min=True),
-        k_c=_num(d, "k_c", source),
-        k_phi=_num(d, "k_phi", source, minimum=0.0, strict_min=True),
-        bulk_density_kg_m3=_num(d, "bulk_density_kg_m3", source, minimum=0.0, strict_min=True),
+        shear_modulus_m=number(d, "shear_modulus_m", source, minimum=0.0, strict_min=True),
+        sinkage_exponent=number(d, "sinkage_exponent", source, minimum=0.0, maximum=2.9, strict_min=True),
+        k_c=number(d, "k_c", source),
+        k_phi=number(d, "k_phi", source, minimum=0.0, strict_min=True),
+        bulk_density_kg_m3=number(d, "bulk_density_kg_m3", source, minimum=0.0, strict_min=True),
         source=str(d.get("source", "")),
     )
 

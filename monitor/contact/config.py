@@ -12,7 +12,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from monitor.config import ConfigError, config_dir, read_toml
+from monitor.config import ConfigError, config_dir, number, read_toml
 
 __all__ = [
     "WheelLegConfig",
@@ -33,17 +33,7 @@ def _read(path: Path) -> dict[str, Any]:
 
 
 def _number(d: Mapping[str, Any], key: str, where: str, minimum: float | None = None, strict: bool = False) -> float:
-    if key not in d:
-        raise ConfigError(f"{where}.{key}: missing")
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(f"{where}.{key}: expected a number, got {v!r}")
-    v = float(v)
-    if not math.isfinite(v):
-        raise ConfigError(f"{where}.{key}: must be finite, got {v}")
-    if minimum is not None and (v < minimum or (strict and v == minimum)):
-        raise ConfigError(f"{where}.{key}: must be {'>' if strict else '>='} {minimum}, got {v}")
-    return v
+    return number(d, key, where, minimum=minimum, strict_min=strict)
 
 
 def _triple(d: Mapping[str, Any], key: str, where: str) -> tuple[float, float, float]:

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import math
 import os
+import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
-from monitor.config import ConfigError, RoverConfig, SoilConfig, config_dir, load_rover, load_soil
+from monitor.config import ConfigError, RoverConfig, SoilConfig, config_dir, load_rover, load_soil, number
 
 __all__ = [
     "Mound",
@@ -121,19 +120,7 @@ def _num(
     minimum: float | None = None,
     maximum: float | None = None,
 ) -> float:
-    if key not in d:
-        if default is None:
-            raise ConfigError(f"{where}.{key}: missing")
-        return float(default)
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise ConfigError(f"{where}.{key}: expected a finite number, got {v!r}")
-    v = float(v)
-    if minimum is not None and v < minimum:
-        raise ConfigError(f"{where}.{key}: must be >= {minimum}, got {v}")
-    if maximum is not None and v > maximum:
-        raise ConfigError(f"{where}.{key}: must be <= {maximum}, got {v}")
-    return v
+    return number(d, key, where, default=default, minimum=minimum, maximum=maximum)
 
 
 def _keys(d: Mapping[str, Any], allowed: set[str], where: str) -> None:

@@ -21,16 +21,16 @@ from __future__ import annotations
 
 import math
 import os
+import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomllib
 from numpy.typing import ArrayLike, NDArray
 
-from monitor.config import ConfigError
+from monitor.config import ConfigError, number
 
 __all__ = [
     "EstimatorSettings",
@@ -319,14 +319,7 @@ def project_wheel_points(h: ArrayLike, xy_m: ArrayLike) -> tuple[NDArray[np.floa
 
 
 def _num(d: Mapping[str, Any], key: str, where: str, default: float | None = None) -> float:
-    if key not in d:
-        if default is None:
-            raise ConfigError(f"{where}.{key}: missing")
-        return float(default)
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise ConfigError(f"{where}.{key}: expected a finite number, got {v!r}")
-    return float(v)
+    return number(d, key, where, default=default)
 
 
 def _int(d: Mapping[str, Any], key: str, where: str, default: int | None = None) -> int:
