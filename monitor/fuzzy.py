@@ -83,6 +83,8 @@ class _Consequent:
     term_lists: list[list[float]] = field(default_factory=list)
     weight_lists: tuple[list[float], list[float]] = field(default_factory=lambda: ([], []))
     run_lists: tuple[tuple[tuple[int, int, bool, list[float]], ...], ...] = ()  # runs with their (sorted) values
+    weight_arrays: tuple[FloatArray, ...] = ()   # contiguous copies of weights[:, 0] and weights[:, 1]
+    slope_lists: tuple[list[float], ...] = ()    # per term: (m[k+1] - m[k]) / (u[k+1] - u[k]) per segment
 
 
 # An expression node evaluates to membership arrays given the fuzzified terms.
@@ -113,6 +115,25 @@ def _compile_scalar_expr(node: Any, agg: Any) -> Callable[[Mapping[tuple[str, st
     if f is np.fmax:
         return lambda mu: max(a(mu), b(mu))
     return lambda mu: float(f(a(mu), b(mu)))
+
+
+def _scalar_source(node: Any, agg: Any, slot: Mapping[tuple[str, str], int]) -> str | None:
+    """The antecedent as a Python expression over ``m`` (flat list of memberships), or None
+    when it uses an aggregation other than the default fmin/fmax (then the lambdas are used)."""
+    from skfuzzy.control.term import Term
+
+    if isinstance(node, Term):
+        return f"m[{slot[(node.parent.label, node.label)]}]"
+    a = _scalar_source(node.term1, agg, slot)
+    if a is None:
+        return None
+    if node.kind == "not":
+        return f"(1.0 - {a})"
+    b = _scalar_source(node.term2, agg, slot)
+    f = agg.and_func if node.kind == "and" else agg.or_func
+    if b is None or f not in (np.fmin, np.fmax):
+        return None
+    return f"{'min' if f is np.fmin else 'max'}({a}, {b})"
 
 
 def _compile_expr(node: Any, agg: Any) -> _Expr:
@@ -186,6 +207,11 @@ class CompiledSystem:
             con_c.term_lists.extend(m.tolist() for m in con_c.term_mfs)
             con_c.weight_lists[0].extend(con_c.weights[:, 0].tolist())
             con_c.weight_lists[1].extend(con_c.weights[:, 1].tolist())
+            object.__setattr__(con_c, "weight_arrays", (np.ascontiguousarray(con_c.weights[:, 0]),
+                                                        np.ascontiguousarray(con_c.weights[:, 1])))
+            object.__setattr__(con_c, "slope_lists", tuple(
+                [(m[k + 1] - m[k]) / (con_c.universe_list[k + 1] - con_c.universe_list[k]) for k in range(len(m) - 1)]
+                for m in con_c.term_lists))
             object.__setattr__(con_c, "run_lists", tuple(
                 tuple((s0, e0, rising, (con_c.term_lists[t][s0:e0 + 1] if rising
                                         else con_c.term_lists[t][s0:e0 + 1][::-1]))
@@ -204,9 +230,60 @@ class CompiledSystem:
 
         self._scalar_ok = all(c.method == "centroid" and c.accumulate in (np.fmax, accumulation_max)
                               for c in self._consequents.values())
+        self._row_cuts, self._row_plan = self._compile_row_cuts(system)
+
+    def _compile_row_cuts(self, system: Any) -> tuple[Callable[[list[float]], tuple[float, ...]] | None,
+                                                       list[tuple[str, _Consequent, list[int], list[int]]]]:
+        """The rules of one row as one generated Python function ``m -> cuts`` (flat lists).
+
+        Same operations in the same order as the lambda path (min/max, ``1 - x``, ``f * w``,
+        ``max(value, previous)``), without the per-node call and dict overhead. The source is
+        built from this system's own term indices only. Returns (None, plan) when a rule uses
+        a custom aggregation.
+        """
+        slot: dict[tuple[str, str], int] = {}
+        for lb, ant in self._antecedents.items():
+            for tl in ant.term_lists:
+                slot[(lb, tl)] = len(slot)
+        cut_slot: dict[tuple[str, str], int] = {}
+        lines = ["def _cuts(m):"]
+        for r, rule in enumerate(system.rules):
+            src = _scalar_source(rule.antecedent, rule._aggregation_methods, slot)
+            if src is None:
+                cut_slot = {}
+                break
+            lines.append(f"    f{r} = {src}")
+            for clabel, tlabel, weight in self._rules[r].consequents:
+                key = (clabel, tlabel)
+                value = f"f{r} * {weight!r}"
+                if key in cut_slot:
+                    lines.append(f"    c{cut_slot[key]} = max({value}, c{cut_slot[key]})")
+                else:
+                    cut_slot[key] = len(cut_slot)
+                    lines.append(f"    c{cut_slot[key]} = {value}")
+        else:
+            lines.append(f"    return ({''.join(f'c{i}, ' for i in range(len(cut_slot)))})")
+        plan = []
+        for clabel, con in self._consequents.items():
+            present = [i for i, tl in enumerate(con.term_labels) if (clabel, tl) in cut_slot]
+            plan.append((clabel, con, present, [cut_slot[(clabel, con.term_labels[i])] for i in present]))
+        if not cut_slot:
+            return None, plan
+        namespace: dict[str, Any] = {}
+        exec(compile("\n".join(lines), f"<fuzzy rules of {id(self):x}>", "exec"), {"min": min, "max": max}, namespace)
+        return namespace["_cuts"], plan
 
     def _evaluate_row(self, x: Mapping[str, float]) -> dict[str, float]:
         """One input row in pure Python, with exactly the numpy path's arithmetic (small batches)."""
+        if self._row_cuts is not None:
+            m: list[float] = []
+            for lb, ant in self._antecedents.items():
+                v = min(max(x[lb], ant.lo), ant.hi)
+                for mf in ant.term_lists.values():
+                    m.append(_interp1(v, ant.universe_list, mf))
+            cut_values = self._row_cuts(m)
+            return {clabel: (_centroid_row(con, present, [cut_values[j] for j in slots]) if present else math.nan)
+                    for clabel, con, present, slots in self._row_plan}
         mu: dict[tuple[str, str], float] = {}
         for lb, ant in self._antecedents.items():
             v = min(max(x[lb], ant.lo), ant.hi)
@@ -244,6 +321,10 @@ class CompiledSystem:
         if unknown:
             raise ValueError(f"unknown fuzzy input(s): {', '.join(unknown)}; expected {', '.join(self._antecedents)}")
         arrays = {lb: np.asarray(inputs[lb], dtype=np.float64) for lb in self._antecedents}
+        if self._scalar_ok:
+            small = self._call_small(arrays)
+            if small is not None:
+                return small
         for lb, a in arrays.items():
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"fuzzy input {lb!r}: non-finite value (NaN or inf)")
@@ -266,6 +347,30 @@ class CompiledSystem:
         return {lb: v.reshape(shape) for lb, v in outs.items()}
 
     # ------------------------------------------------------------------ internals
+
+    def _call_small(self, arrays: Mapping[str, FloatArray]) -> dict[str, Any] | None:
+        """Inputs of one common shape with at most ``_SMALL_ROWS`` elements: the per-row path
+        without numpy's per-call overhead (the daemon's case); None for anything else."""
+        shape = None
+        for a in arrays.values():
+            if shape is None:
+                shape = a.shape
+            elif a.shape != shape:
+                return None
+        if shape is None:
+            return None
+        n = math.prod(shape)
+        if n > _SMALL_ROWS:
+            return None
+        lists = {lb: a.ravel().tolist() for lb, a in arrays.items()}
+        for lb, values in lists.items():
+            for v in values:
+                if not math.isfinite(v):
+                    raise ValueError(f"fuzzy input {lb!r}: non-finite value (NaN or inf)")
+        rows = [self._evaluate_row({lb: v[r] for lb, v in lists.items()}) for r in range(n)]
+        if not shape:
+            return rows[0] if rows else {lb: math.nan for lb in self._consequents}
+        return {lb: np.array([row[lb] for row in rows], dtype=np.float64).reshape(shape) for lb in self._consequents}
 
     def _evaluate_block(self, inputs: Mapping[str, FloatArray]) -> dict[str, FloatArray]:
         rows = next(iter(inputs.values())).shape[0]
@@ -326,19 +431,31 @@ def _interp1(x: float, xp: list[float], fp: list[float]) -> float:
 
 
 def _centroid_row(con: _Consequent, present: list[int], c: list[float]) -> float:
-    """:func:`_centroid_fast` for one row in plain Python; identical operations and order."""
+    """:func:`_centroid_fast` for one row in plain Python; identical operations and order.
+
+    Exactly the same floating-point operations as the batch path, minus those that cannot
+    change the result: grid points outside every present term's support (they add +0.0 to
+    the sequential sums), terms that are zero at both ends of a refined segment (their
+    clipped line is 0.0 there, never above the running maximum) and the end points of a
+    refined segment (overwritten by the grid values).
+    """
     u = con.universe_list
     ya = np.zeros(len(u))
+    any_positive = False
+    ulo, uhi = len(u), 0
     for ci, i in zip(c, present, strict=True):
         lo, hi = con.supports[i]
         if hi > lo:
             seg = ya[lo:hi]
             np.maximum(seg, np.minimum(con.term_mfs[i, lo:hi], ci), out=seg)
-    if not ya.any():
+            any_positive = any_positive or ci > 0.0   # min(mf, c) > 0 on the support iff c > 0
+            ulo, uhi = min(ulo, lo), max(uhi, hi)
+    if not any_positive:
         return math.nan
-    total_area = float(np.cumsum(ya * con.weights[:, 0])[-1])
-    total_moment = float(np.cumsum(ya * con.weights[:, 1])[-1])
-    y = ya.tolist()
+    # Sequential sums (cumsum) over the non-zero span: the zeros around it add exactly +0.0.
+    ys_span = ya[ulo:uhi]
+    total_area = float(np.cumsum(ys_span * con.weight_arrays[0][ulo:uhi])[-1])
+    total_moment = float(np.cumsum(ys_span * con.weight_arrays[1][ulo:uhi])[-1])
     # crossings of positive cuts, grouped by segment
     cells: dict[int, list[float]] = {}
     for ci, i in zip(c, present, strict=True):
@@ -352,6 +469,8 @@ def _centroid_row(con: _Consequent, present: list[int], c: list[float]) -> float
                 k = s + cnt - 1
                 m0 = m[k]
                 cells.setdefault(k, []).append(u[k] + (ci - m0) * (u[k + 1] - u[k]) / (m[k + 1] - m0))
+    if not cells:
+        return total_moment / max(total_area, _EPS)
     d_area_sum = 0.0
     d_moment_sum = 0.0
     ntl = len(present)
@@ -359,27 +478,30 @@ def _centroid_row(con: _Consequent, present: list[int], c: list[float]) -> float
         uk, uk1 = u[k], u[k + 1]
         pts = sorted(cells[k])
         xs = [uk, *pts, *([uk1] * (ntl - len(pts))), uk1]
+        last = len(xs) - 1
+        gy1, gy2 = float(ya[k]), float(ya[k + 1])
         ys = [0.0] * len(xs)
         for ci, i in zip(c, present, strict=True):
             m = con.term_lists[i]
             a0 = m[k]
-            slope = (m[k + 1] - a0) / (uk1 - uk)
-            for p, xp in enumerate(xs):
-                v = a0 + (xp - uk) * slope
+            if a0 == 0.0 and m[k + 1] == 0.0:
+                continue
+            slope = con.slope_lists[i][k]
+            for p in range(1, last):
+                v = a0 + (xs[p] - uk) * slope
                 v = v if v < ci else ci
                 if v > ys[p]:
                     ys[p] = v
-        ys[0] = y[k]
-        ys[-1] = y[k + 1]
+        ys[0] = gy1
+        ys[last] = gy2
         sa = 0.0
         sm = 0.0
-        for p in range(len(xs) - 1):
+        for p in range(last):
             sdx = xs[p + 1] - xs[p]
             sy1, sy2 = ys[p], ys[p + 1]
             area = 0.5 * sdx * (sy1 + sy2)
             sa += area
             sm += sdx * sdx * (sy2 + 0.5 * sy1) / 3.0 + xs[p] * area
-        gy1, gy2 = y[k], y[k + 1]
         gdx = uk1 - uk
         garea = 0.5 * gdx * (gy1 + gy2)
         gmoment = gdx * gdx * (gy2 + 0.5 * gy1) / 3.0 + uk * garea

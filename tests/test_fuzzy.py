@@ -165,3 +165,23 @@ def test_small_batch_python_path_is_bit_identical_to_numpy_path():
             assert (np.isnan(one) and np.isnan(batch[i])) or one == batch[i]
             checked += 1
     assert checked == 1500
+
+
+def test_generated_row_rules_match_the_lambda_path_and_custom_aggregation_falls_back():
+    """The per-row path runs the rules as one generated function; a rule with a custom
+    AND (here the product) cannot be generated and must take the lambda path, with the same bits
+    as the numpy path either way."""
+    rng = np.random.default_rng(23)
+    for custom in (False, True):
+        for _ in range(10):
+            system = random_system(rng, "centroid")
+            if custom:
+                for rule in system.rules:
+                    rule.and_func = np.multiply
+            ev = compile_system(system)
+            assert (ev._row_cuts is None) == (custom and any("AND" in str(r.antecedent) for r in system.rules))
+            x = {a.label: rng.uniform(a.universe.min(), a.universe.max(), 40) for a in system.antecedents}
+            batch = ev(x)["out"]
+            for i in range(40):
+                one = ev({k: float(v[i]) for k, v in x.items()})["out"]
+                assert (np.isnan(one) and np.isnan(batch[i])) or one == batch[i]

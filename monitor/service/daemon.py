@@ -49,6 +49,14 @@ _DECODERS: dict[str, Callable[[Mapping[str, Any]], Any]] = {
 }
 
 
+_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
+
+
+def _dumps(obj: Any) -> bytes:
+    """Compact JSON of a status (NaN refused: statuses carry None for undefined values)."""
+    return _ENCODER.encode(obj).encode()
+
+
 class RateLimitedLog:
     """At most one log line per key per interval; the lines in between are counted."""
 
@@ -388,12 +396,16 @@ class Daemon:
         self._last_status = status
         try:
             # the AWS topic carries each indicator's confidence, flag and level; the input values
-            # travel once, on <prefix>/slipmon/indicator/<name>
-            self._pub["aws"](json.dumps(status.to_dict(values=False), allow_nan=False).encode())
+            # travel once, on <prefix>/slipmon/indicator/<name> (each indicator dict built once)
+            aws = status.to_dict(values=True)
+            inds = aws["indicators"]
+            values = {name: d.pop("values") for name, d in inds.items()}
+            self._pub["aws"](_dumps(aws))
             self.published["aws"] += 1
             if self.config.publish_indicators:
-                for name, ind in status.indicators.items():
-                    self._pub[f"indicator/{name}"](json.dumps(ind.to_dict(), allow_nan=False).encode())
+                for name, d in inds.items():
+                    d["values"] = values[name]
+                    self._pub[f"indicator/{name}"](_dumps(d))
                     self.published["indicator"] += 1
         except Exception as e:  # the transport closing under us at shutdown, or a bug
             self.errors["publish"] += 1
