@@ -10,6 +10,7 @@ import time
 
 import cv2
 import numpy as np
+import pytest
 from test_daemon import FakeClock, drive
 
 from monitor.service.config import DaemonConfig, Keys
@@ -45,7 +46,7 @@ def _camera(tmp_path):
 def test_vse_estimates_are_published_and_failures_never_stop_the_flag(tmp_path, monkeypatch):
     scene, calib, png = _camera(tmp_path)
     tr, clock = InMemoryTransport(), FakeClock()
-    d = Daemon(DaemonConfig(cameras={"fl": calib}), tr, clock=clock)
+    d = Daemon(DaemonConfig(cameras={"fl": calib}, workers="thread"), tr, clock=clock)   # monkeypatched below
     d.start()
     k = Keys("rover")
     try:
@@ -76,13 +77,14 @@ def test_vse_estimates_are_published_and_failures_never_stop_the_flag(tmp_path, 
         d.close()
 
 
-def test_contact_estimates_per_impact(tmp_path):
+@pytest.mark.parametrize("workers", ["thread", "process"])
+def test_contact_estimates_per_impact(tmp_path, workers):
     from monitor.sim.impacts import ImpactSpec, simulate_impacts
 
     imp = simulate_impacts([ImpactSpec(mode="locked_wheel", terrain="quartz_sand", slope_rad=0.0, heading_rad=0.0,
                                        speed_m_s=0.0, load_n=40.0)], seed=1)[0]
     tr, clock = InMemoryTransport(), FakeClock()
-    d = Daemon(DaemonConfig(legs=("leg0",)), tr, clock=clock)
+    d = Daemon(DaemonConfig(legs=("leg0",), workers=workers), tr, clock=clock)
     d.start()
     k = Keys("rover")
     try:
@@ -112,3 +114,56 @@ def test_contact_estimates_per_impact(tmp_path):
         assert [s["state"] for s in published(tr, k.aws)][-1] == "GRIPPING"
     finally:
         d.close()
+
+
+def test_vse_in_a_child_process_survives_the_child_being_killed(tmp_path):
+    """The default: the VSE runs in a child process. A child that dies (a segfault in a native
+    library, an OOM kill) costs one frame, counted; the next frame restarts it; the flag never stops."""
+    import os
+    import signal
+
+    scene, calib, png = _camera(tmp_path)
+    tr, clock = InMemoryTransport(), FakeClock()
+    d = Daemon(DaemonConfig(cameras={"fl": calib}), tr, clock=clock)
+    assert d.config.workers == "process"
+    d.start()
+    k = Keys("rover")
+    try:
+        tr.publish(k.camera("fl"), png, json.dumps({"stamp_s": 1.0}).encode())
+        assert wait_for(lambda: published(tr, k.sinkage("fl")))
+        est = published(tr, k.sinkage("fl"))[0]
+        assert abs(est["sinkage_m"] - scene.sinkage_m) < 0.08 * scene.wheel.radius_m
+        pid = d._vse_runner.pid
+        assert pid is not None and pid != os.getpid()
+        os.kill(pid, signal.SIGKILL)
+        tr.publish(k.camera("fl"), png, json.dumps({"stamp_s": 2.0}).encode())
+        assert wait_for(lambda: d.errors["vse"] == 1)            # the frame in flight is lost, counted
+        drive(d, tr, clock, n=5)
+        assert [s["state"] for s in published(tr, k.aws)][-1] == "GRIPPING"
+        tr.publish(k.camera("fl"), png, json.dumps({"stamp_s": 3.0}).encode())
+        assert wait_for(lambda: any(e["stamp_s"] == 3.0 for e in published(tr, k.sinkage("fl"))))
+        assert d.snapshot("counters")["counters"]["estimator_restarts"] == {"vse": 1}
+        assert d._vse_runner.pid != pid
+    finally:
+        d.close()
+    assert d._vse_runner.pid is None      # closed: the child is gone
+
+
+def test_a_bad_calibration_fails_at_start_in_process_mode(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[wheel]\nradius_m = -1\n")
+    with pytest.raises(ValueError, match="vse estimator"):
+        Daemon(DaemonConfig(cameras={"fl": str(bad)}), InMemoryTransport(), clock=FakeClock())
+
+
+def test_workers_config_is_validated():
+    from monitor.config import ConfigError
+    from monitor.service.config import daemon_config_from_dict
+
+    assert daemon_config_from_dict({}).workers == "process"
+    cfg = daemon_config_from_dict({"workers": {"mode": "thread", "timeout_s": 2}})
+    assert (cfg.workers, cfg.worker_timeout_s) == ("thread", 2.0)
+    for bad, where in (({"mode": "fork"}, "workers.mode"), ({"timeout_s": 0}, "workers.timeout_s"),
+                       ({"threads": 2}, "workers")):
+        with pytest.raises(ConfigError, match=where):
+            daemon_config_from_dict({"workers": bad})

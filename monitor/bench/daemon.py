@@ -56,6 +56,28 @@ def _proc_stat(pid: int) -> tuple[float, float]:
     return cpu, rss
 
 
+def _children(pid: int) -> list[int]:
+    """Direct child processes (the estimator processes of ``workers.mode = "process"``)."""
+    out: list[int] = []
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                out += [int(c) for c in f.read().split()]
+    except OSError:
+        pass
+    return out
+
+
+def _children_cpu(pid: int) -> dict[int, float]:
+    cpu: dict[int, float] = {}
+    for c in _children(pid):
+        try:
+            cpu[c] = _proc_stat(c)[0]
+        except OSError:
+            pass
+    return cpu
+
+
 SUBSCRIBER = r"""
 import json, sys, time, zenoh
 from monitor.service.runner import client_settings
@@ -159,6 +181,7 @@ def run(args: argparse.Namespace) -> int:
                 time.sleep(0.01)
             time.sleep(0.5)  # routes settle (the first samples after declaring may be lost)
             cpu0, _ = _proc_stat(daemon.pid)
+            child0 = _children_cpu(daemon.pid)
             t_start = time.monotonic()
             # events: (period, kind); all rates scaled by --load
             rates = {"wheels": 100.0, "imu": 400.0, "hop": 100.0, "camera": 15.0, "ft": 200.0, "legimu": 400.0}
@@ -212,6 +235,7 @@ def run(args: argparse.Namespace) -> int:
             elapsed = time.monotonic() - t_start
             time.sleep(1.0)
             cpu1, rss = _proc_stat(daemon.pid)
+            child1 = _children_cpu(daemon.pid)
             status = query_status(settings, prefix, timeout_s=10)
         sub.stdin.write("\n")
         sub.stdin.flush()
@@ -238,6 +262,8 @@ def run(args: argparse.Namespace) -> int:
         "bare_hop_ms": {"p50": pct(lat_hop, 50), "p99": pct(lat_hop, 99), "max": pct(lat_hop, 100)},
         "daemon_cpu_percent_of_one_core": round(100.0 * (cpu1 - cpu0) / elapsed, 1),
         "daemon_rss_mib": {"max_during": round(rss_max, 1), "end": round(rss, 1)},
+        "estimator_processes_cpu_percent_of_one_core": round(
+            100.0 * sum(c - child0.get(pid, 0.0) for pid, c in child1.items()) / elapsed, 1),
         "dropped": {k: v["dropped"] for k, v in inputs.items()},
         "rejected": {k: sum(v["rejected"].values()) for k, v in inputs.items()},
         "published": status["counters"]["published"], "errors": status["counters"]["errors"],
@@ -255,6 +281,9 @@ def run(args: argparse.Namespace) -> int:
               f"(ratio p50 {res['p50_ratio_vs_bare_hop']:.1f}x, p99 {res['p99_ratio_vs_bare_hop']:.1f}x)")
         print(f"  daemon CPU {res['daemon_cpu_percent_of_one_core']} % of one core, RSS max "
               f"{res['daemon_rss_mib']['max_during']} MiB; dropped {res['dropped']}; rejected {res['rejected']}")
+        if cams or args.legs:
+            print(f"  estimator processes CPU {res['estimator_processes_cpu_percent_of_one_core']} % of one core; "
+                  f"published {res['published']}; errors {res['errors']}")
     return 0
 
 

@@ -17,6 +17,7 @@ from monitor.config import ConfigError, read_toml
 __all__ = ["ZenohSettings", "DaemonConfig", "load_daemon_config", "daemon_config_from_dict", "Keys"]
 
 MODES = ("peer", "client", "router")
+WORKER_MODES = ("process", "thread")
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,8 @@ class DaemonConfig:
     legs: tuple[str, ...] = ()                   # wheel-leg ids with F/T + IMU for the contact model
     contact_model: str | None = None             # checkpoint dir; None: the shipped one
     log_interval_s: float = 5.0                  # rate limit of repeated warnings
+    workers: str = "process"                     # VSE / CNN: "process" (child processes) or "thread"
+    worker_timeout_s: float = 5.0                # longest wait for one estimate before a restart
 
 
 @dataclass(frozen=True)
@@ -127,7 +130,7 @@ def _str_list(v: Any, where: str) -> tuple[str, ...]:
 
 def daemon_config_from_dict(d: Mapping[str, Any], source: str = "<daemon>") -> DaemonConfig:
     allowed = {"prefix", "rover", "soil", "zenoh", "limits", "publish", "cameras", "legs", "contact_model",
-               "log_interval_s", "restart_backwards_s"}
+               "log_interval_s", "restart_backwards_s", "workers"}
     unknown = sorted(set(d) - allowed)
     if unknown:
         raise ConfigError(f"{source}: unknown key(s) {', '.join(unknown)}")
@@ -177,7 +180,18 @@ def daemon_config_from_dict(d: Mapping[str, Any], source: str = "<daemon>") -> D
         v = d.get(key, getattr(base, key))
         if isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0:
             raise ConfigError(f"{source}.{key}: expected a positive number, got {v!r}")
+    w = d.get("workers", {})
+    if not isinstance(w, dict) or set(w) - {"mode", "timeout_s"}:
+        raise ConfigError(f"{source}.workers: expected a table with mode and timeout_s")
+    workers = w.get("mode", base.workers)
+    if workers not in WORKER_MODES:
+        raise ConfigError(f"{source}.workers.mode: must be one of {', '.join(WORKER_MODES)}, got {workers!r}")
+    worker_timeout = w.get("timeout_s", base.worker_timeout_s)
+    if isinstance(worker_timeout, bool) or not isinstance(worker_timeout, (int, float)) or not worker_timeout > 0:
+        raise ConfigError(f"{source}.workers.timeout_s: expected a positive number, got {worker_timeout!r}")
     return DaemonConfig(
+        workers=workers,
+        worker_timeout_s=float(worker_timeout),
         prefix=prefix,
         rover=str(d.get("rover", base.rover)),
         soil=str(d.get("soil", base.soil)),

@@ -32,10 +32,10 @@ from typing import Any
 import numpy as np
 
 from monitor import __version__
-from monitor.config import load_rover, load_soil
+from monitor.config import ConfigError, load_rover, load_soil
 from monitor.indicators import AwsMonitor, AwsStatus
 from monitor.messages import DriveCommand, ImuSample, MessageError, WheelStates
-from monitor.service.config import DaemonConfig, Keys
+from monitor.service.config import WORKER_MODES, DaemonConfig, Keys
 from monitor.service.transport import Transport
 
 __all__ = ["Daemon", "InputStats", "RateLimitedLog"]
@@ -169,26 +169,44 @@ class Daemon:
         self._stop = threading.Event()
         self._workers: list[threading.Thread] = []
         self._pub: dict[str, Callable[[bytes], None]] = {}
-        self._vse: dict[str, Any] = {}
-        self._contact_estimator: Any = None
+        self._vse: dict[str, str] = {}            # wheel -> calibration file
+        self._vse_runner: Any = None              # monitor.service.workers.Estimator
+        self._contact_runner: Any = None
         self._segmenters: dict[str, Any] = {}
         self._load_heavy_estimators()
 
     # ------------------------------------------------------------------ set-up
 
     def _load_heavy_estimators(self) -> None:
-        if self.config.cameras:
-            from monitor.sinkage import VisualSinkageEstimator, load_calibration
+        from monitor.service.workers import EstimatorProcess, InlineEstimator
 
-            for wheel, path in self.config.cameras.items():
-                self.rover.wheel_index(wheel)  # KeyError names an unknown wheel
-                self._vse[wheel] = VisualSinkageEstimator(load_calibration(path))
-        if self.config.legs:
-            from monitor.contact.estimator import ContactEstimator
-            from monitor.contact.features import StreamingSegmenter
+        if self.config.workers not in WORKER_MODES:
+            raise ConfigError(f"workers: must be one of {', '.join(WORKER_MODES)}, got {self.config.workers!r}")
 
-            self._contact_estimator = ContactEstimator(self.config.contact_model)
-            self._segmenters = {leg: StreamingSegmenter() for leg in self.config.legs}
+        def runner(kind: str, args: tuple[Any, ...]) -> Any:
+            if self.config.workers == "process":
+                return EstimatorProcess(kind, args, timeout_s=self.config.worker_timeout_s)
+            return InlineEstimator(kind, args)
+
+        try:
+            if self.config.cameras:
+                for wheel in self.config.cameras:
+                    self.rover.wheel_index(wheel)  # KeyError names an unknown wheel
+                self._vse = dict(self.config.cameras)
+                self._vse_runner = runner("vse", (dict(self.config.cameras),))
+            if self.config.legs:
+                from monitor.contact.features import StreamingSegmenter
+
+                self._contact_runner = runner("contact", (self.config.contact_model,))
+                self._segmenters = {leg: StreamingSegmenter() for leg in self.config.legs}
+        except BaseException:
+            self._close_runners()
+            raise
+
+    def _close_runners(self) -> None:
+        for r in (self._vse_runner, self._contact_runner):
+            if r is not None:
+                r.close()
 
     def start(self) -> None:
         k, t = self.keys, self.transport
@@ -312,6 +330,7 @@ class Daemon:
     def close(self) -> None:
         """Stop the workers and close the transport (idempotent)."""
         self.stop()
+        self._close_runners()          # kills the estimator processes: a worker waiting on one returns
         for th in self._workers:
             th.join(timeout=2.0)
         self.transport.close()
@@ -414,8 +433,6 @@ class Daemon:
     # ------------------------------------------------------------------ heavy workers
 
     def _vse_worker(self) -> None:
-        import monitor.sinkage as sinkage
-
         while not self._stop.is_set():
             self._frame_event.wait(timeout=0.5)
             self._frame_event.clear()
@@ -423,8 +440,7 @@ class Daemon:
                 frames, self._frames = self._frames, {}
             for wheel, (payload, stamp, recv) in frames.items():
                 try:
-                    est = sinkage.estimate_from_bytes(payload, self._vse[wheel].calib)
-                    d = {"wheel": wheel, "stamp_s": stamp, **est.to_dict()}
+                    d = {"wheel": wheel, "stamp_s": stamp, **self._vse_runner.request((wheel, payload))}
                     text = json.dumps(d, allow_nan=False, default=float)
                     with self._lock:
                         self._sinkage[wheel] = d
@@ -432,6 +448,8 @@ class Daemon:
                     self._pub[f"sinkage/{wheel}"](text.encode())
                     self.published["sinkage"] += 1
                 except Exception as e:
+                    if self._stop.is_set():
+                        return
                     self.errors["vse"] += 1
                     self._rl.warning("vse", "VSE failed on camera %s: %s", wheel, e)
 
@@ -469,13 +487,15 @@ class Daemon:
 
     def _estimate_impact(self, leg: str, impact: Any) -> None:
         try:
-            est = self._contact_estimator.predict(impact.ft, impact.imu, impact.ft_t_s, impact.imu_t_s)
-            d = {"leg": leg, "stamp_s": float(impact.ft_t_s[-1]), **est.to_dict()}
+            est = self._contact_runner.request((impact.ft, impact.imu, impact.ft_t_s, impact.imu_t_s))
+            d = {"leg": leg, "stamp_s": float(impact.ft_t_s[-1]), **est}
             with self._lock:
                 self._contact[leg] = d
             self._pub[f"contact/{leg}"](json.dumps(d, allow_nan=False, default=float).encode())
             self.published["contact"] += 1
         except Exception as e:
+            if self._stop.is_set():
+                return
             self.errors["contact"] += 1
             self._rl.warning("contact", "contact model failed on leg %s: %s", leg, e)
 
@@ -507,7 +527,10 @@ class Daemon:
             "inputs": inputs,
             "sinkage": sinkage,
             "contact": contact,
-            "counters": {"published": dict(self.published), "errors": dict(self.errors)},
+            "counters": {"published": dict(self.published), "errors": dict(self.errors),
+                         "estimator_restarts": {k: r.restarts for k, r in (("vse", self._vse_runner),
+                                                                          ("contact", self._contact_runner))
+                                                if r is not None}},
         }
         if part is None:
             return full
