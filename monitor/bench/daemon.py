@@ -20,6 +20,7 @@ multiplies every rate (the stress run).
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import os
@@ -79,7 +80,7 @@ def _children_cpu(pid: int) -> dict[int, float]:
 
 
 SUBSCRIBER = r"""
-import json, sys, time, zenoh
+import gc, json, sys, time, zenoh
 from monitor.service.runner import client_settings
 from monitor.service.transport import zenoh_config
 port, prefix, hop_port = sys.argv[1], sys.argv[2], sys.argv[3]
@@ -95,8 +96,10 @@ settings = replace(settings, listen=(f"tcp/127.0.0.1:{hop_port}",))   # the load
 with zenoh.open(zenoh_config(settings)) as z:
     a = z.declare_subscriber(f"{prefix}/slipmon/aws", on_aws)
     h = z.declare_subscriber("bench/hop", on_hop)
+    gc.collect(); gc.freeze(); gc.disable()   # the harness must not add pauses of its own
     print("ready", flush=True)
     sys.stdin.readline()
+    gc.enable()
     a.undeclare(); h.undeclare()
 print(json.dumps({"aws": aws, "hop": hop}), flush=True)
 """
@@ -180,6 +183,8 @@ def run(args: argparse.Namespace) -> int:
                     raise SystemExit("publishers never matched")
                 time.sleep(0.01)
             time.sleep(0.5)  # routes settle (the first samples after declaring may be lost)
+            gc.collect()
+            gc.disable()   # the load generator must not add pauses of its own (enabled again below)
             cpu0, _ = _proc_stat(daemon.pid)
             child0 = _children_cpu(daemon.pid)
             t_start = time.monotonic()
@@ -233,6 +238,7 @@ def run(args: argparse.Namespace) -> int:
                 if k_w % 100 == 0:
                     rss_max = max(rss_max, _proc_stat(daemon.pid)[1])
             elapsed = time.monotonic() - t_start
+            gc.enable()
             time.sleep(1.0)
             cpu1, rss = _proc_stat(daemon.pid)
             child1 = _children_cpu(daemon.pid)

@@ -72,7 +72,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"slipmon daemon running: prefix {cfg.prefix}, rover {d.rover.name}, soil {d.soil.name}, "
               f"listening on {', '.join(cfg.zenoh.listen) or '-'}", flush=True)
 
-    return run_daemon(cfg, stop, ready)
+    return run_daemon(cfg, stop, ready, freeze_gc=True)
 
 
 def _cmd_status(args: argparse.Namespace) -> int:

@@ -438,7 +438,7 @@ class Daemon:
             self._frame_event.clear()
             with self._lock:
                 frames, self._frames = self._frames, {}
-            for wheel, (payload, stamp, recv) in frames.items():
+            for wheel, (payload, stamp, _recv) in frames.items():
                 try:
                     d = {"wheel": wheel, "stamp_s": stamp, **self._vse_runner.request((wheel, payload))}
                     text = json.dumps(d, allow_nan=False, default=float)

@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import gc
 import heapq
 import json
 import logging
@@ -42,8 +43,15 @@ def install_signal_handlers(stop: threading.Event) -> None:
 
 
 def run_daemon(config: DaemonConfig, stop: threading.Event | None = None,
-               ready: Callable[[Daemon], None] | None = None) -> int:
-    """Run until ``stop`` is set (by a signal when run from the CLI). Returns an exit code."""
+               ready: Callable[[Daemon], None] | None = None, freeze_gc: bool = False) -> int:
+    """Run until ``stop`` is set (by a signal when run from the CLI). Returns an exit code.
+
+    ``freeze_gc`` (the ``slipmon run`` process, which owns its interpreter): after start-up,
+    move every object alive then (modules, configs, compiled systems: ~10^5 objects) into the
+    garbage collector's permanent generation. A full collection otherwise walks all of them,
+    a 50-90 ms pause of the main loop every few seconds, which was the daemon's p99 latency;
+    the steady state allocates short-lived, acyclic objects that reference counting frees.
+    """
     stop = stop or threading.Event()
     # Zenoh calls our callbacks from its own threads, which must take the GIL from the main
     # loop: a short switch interval (default 5 ms) keeps the put -> flag latency sub-millisecond.
@@ -53,6 +61,9 @@ def run_daemon(config: DaemonConfig, stop: threading.Event | None = None,
     try:
         daemon = Daemon(config, transport)
         daemon.start()
+        if freeze_gc:
+            gc.collect()
+            gc.freeze()
         log.info("slipmon daemon up: prefix %s, rover %s, listening on %s", config.prefix, daemon.rover.name,
                  ", ".join(config.zenoh.listen) or "(nothing)")
         if ready is not None:
