@@ -273,6 +273,7 @@ def run(args: argparse.Namespace) -> int:
         "dropped": {k: v["dropped"] for k, v in inputs.items()},
         "rejected": {k: sum(v["rejected"].values()) for k, v in inputs.items()},
         "published": status["counters"]["published"], "errors": status["counters"]["errors"],
+        "daemon_processing_ms": status["counters"].get("processing_ms"),
     }
     res["p50_ratio_vs_bare_hop"] = res["aws_latency_ms"]["p50"] / res["bare_hop_ms"]["p50"]
     res["p99_ratio_vs_bare_hop"] = res["aws_latency_ms"]["p99"] / res["bare_hop_ms"]["p99"]
@@ -283,6 +284,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"load x{args.load:g}, {res['duration_s']} s, cameras {len(cams)}, legs {args.legs}")
         print(f"  wheel put -> AWS received: p50 {a['p50']:.3f} ms  p99 {a['p99']:.3f} ms  max {a['max']:.2f} ms "
               f"({res['aws_received']}/{res['wheel_states_sent']} received)")
+        pm = res["daemon_processing_ms"] or {}
+        print(f"  inside the daemon (wheel state received -> AWS handed to Zenoh, last {pm.get('n')}): "
+              f"p50 {pm.get('p50')} ms  p99 {pm.get('p99')} ms")
         print(f"  bare Zenoh hop:            p50 {h['p50']:.3f} ms  p99 {h['p99']:.3f} ms  "
               f"(ratio p50 {res['p50_ratio_vs_bare_hop']:.1f}x, p99 {res['p99_ratio_vs_bare_hop']:.1f}x)")
         print(f"  daemon CPU {res['daemon_cpu_percent_of_one_core']} % of one core, RSS max "

@@ -114,6 +114,14 @@ class InputStats:
         }
 
 
+def _quantiles_ms(x: list[float]) -> dict[str, Any]:
+    """p50/p99/max in ms of recent durations (the daemon's own share of the latency)."""
+    if not x:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    q = np.percentile(np.asarray(x) * 1e3, [50, 99, 100])
+    return {"n": len(x), "p50": round(float(q[0]), 4), "p99": round(float(q[1]), 4), "max": round(float(q[2]), 4)}
+
+
 def _reason(e: Exception) -> str:
     """A short, bounded category for counting (the full text goes to the log)."""
     text = str(e)
@@ -154,6 +162,8 @@ class Daemon:
         self.published = {"aws": 0, "indicator": 0, "sinkage": 0, "contact": 0}
         self.errors = {"vse": 0, "contact": 0, "publish": 0}
         self._rl = RateLimitedLog(config.log_interval_s, clock)
+        # wheel state received (callback) -> its AWS status handed to the transport, last 2000
+        self._processing_s: deque[float] = deque(maxlen=2000)
         self._last_stamp: dict[str, float] = {}
         self._clock_offset: float | None = None    # wall - sensor time, from the latest wheel state
         self._last_wheel_wall: float | None = None
@@ -394,6 +404,9 @@ class Daemon:
             self._last_wheel_wall = recv_of_wheels[-1] if recv_of_wheels else self._last_wheel_wall
             for status in statuses:
                 self._publish_status(status)
+            if recv_of_wheels and len(recv_of_wheels) == len(statuses):
+                done = self.clock()
+                self._processing_s.extend(done - r for r in recv_of_wheels)
 
     def _watchdog(self) -> None:
         """Wheel states overdue: publish what the monitor says now (STALE/UNKNOWN), once a period."""
@@ -528,6 +541,7 @@ class Daemon:
             "sinkage": sinkage,
             "contact": contact,
             "counters": {"published": dict(self.published), "errors": dict(self.errors),
+                         "processing_ms": _quantiles_ms(list(self._processing_s)),
                          "estimator_restarts": {k: r.restarts for k, r in (("vse", self._vse_runner),
                                                                           ("contact", self._contact_runner))
                                                 if r is not None}},
