@@ -163,6 +163,8 @@ def test_status_snapshot_parts():
     full = json.loads(tr.query("rover/slipmon/status"))
     assert {"version", "uptime_s", "aws", "indicators", "inputs", "counters"} <= set(full)
     assert full["inputs"]["wheels"]["accepted"] == 2 and full["aws"]["state"] == "GRIPPING"
+    # the daemon's own share of the latency: one duration per wheel state (a fake clock: zero)
+    assert full["counters"]["processing_ms"] == {"n": 2, "p50": 0.0, "p99": 0.0, "max": 0.0}
     part = json.loads(tr.query("rover/slipmon/status", {"part": "indicators"}))
     assert set(part) == {"version", "uptime_s", "indicators"}
     with pytest.raises(ValueError, match="unknown part"):
