@@ -190,3 +190,44 @@ def test_record_loses_nothing_at_nominal_rate(tmp_path):
     assert counts["recorded"] == n
     topics = [t for t, _, _ in LogReader(out).raw_messages()]
     assert topics.count("rover/wheels") == n
+
+
+def test_daemon_with_estimator_processes_stops_within_2_s(tmp_path):
+    """With a camera (the VSE in a child process), a signal still ends everything within 2 s,
+    and no estimator process is left behind."""
+    from monitor.sim.wheel_camera import random_scene, scene_calibration
+    from monitor.sinkage import calibration_to_toml
+
+    scene = random_scene(np.random.default_rng(3), lighting=1.0, rocks="none", blur="none", geometry="paper")
+    calib = tmp_path / "fl.toml"
+    calib.write_text(calibration_to_toml(scene_calibration(scene)))
+    cfg = tmp_path / "daemon.toml"
+    cfg.write_text(f'[cameras]\nfl = "{calib}"\n')
+    for i in range(3):
+        proc = start_daemon(free_port(), "--config", str(cfg))
+        children = subprocess.run(["ps", "-o", "pid=", "--ppid", str(proc.pid)], capture_output=True,
+                                  text=True).stdout.split()
+        assert children, "the VSE child process is missing"
+        try:
+            rc, err = stop_daemon(proc, signal.SIGTERM if i % 2 == 0 else signal.SIGINT, timeout=2.0)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"run {i}: the daemon did not stop within 2 s") from None
+        assert rc == 0, err[-2000:]
+        for pid in children:
+            assert _gone(int(pid)), f"run {i}: estimator process {pid} outlived the daemon"
+
+
+def _gone(pid, timeout_s=2.0):
+    """The process has exited (or is a zombie waiting for its new parent to reap it)."""
+    from pathlib import Path
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            state = next(ln for ln in Path(f"/proc/{pid}/status").read_text().splitlines() if ln.startswith("State:"))
+        except (OSError, StopIteration):
+            return True
+        if "Z" in state.split()[1]:
+            return True
+        time.sleep(0.05)
+    return False
