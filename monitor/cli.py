@@ -21,6 +21,7 @@ __all__ = ["main", "build_parser", "CliError"]
 COMMAND_MODULES: tuple[str, ...] = (
     "monitor.demo",
     "monitor.indicators.cli",
+    "monitor.indicators.calibration",
     "monitor.service.cli",
     "monitor.bench.cli",
     "monitor.sim.cli",
@@ -36,6 +37,7 @@ COMMAND_MODULES: tuple[str, ...] = (
 COMMAND_INDEX: dict[str, str] = {
     "demo": "monitor.demo",
     "rover": "monitor.indicators.cli",
+    "calibrate-current": "monitor.indicators.calibration",
     "run": "monitor.service.cli",
     "status": "monitor.service.cli",
     "record": "monitor.service.cli",

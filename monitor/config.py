@@ -25,6 +25,7 @@ __all__ = [
     "EncoderIndicatorConfig",
     "GyroIndicatorConfig",
     "CurrentIndicatorConfig",
+    "TerrainTractionConfig",
     "SmoothingConfig",
     "RoverConfig",
     "SoilConfig",
@@ -223,12 +224,28 @@ class GyroIndicatorConfig:
 
 
 @dataclass(frozen=True)
+class TerrainTractionConfig:
+    """How the rover's wheels grip one terrain (a soil config by name), for the CI's I_max.
+
+    ``rear_contact_ratio``: lambda = theta_2 / theta_1, the rear contact arc of the wheel on this
+    soil as a share of the front arc (Wong-Reece; 0 = Bekker's front arc only).
+    ``traction_factor``: measured I_max / modelled I_max, from a full-slip calibration run
+    (``slipmon calibrate-current``; 1 = uncalibrated model). ``source``: where they come from.
+    """
+
+    rear_contact_ratio: float = 0.0
+    traction_factor: float = 1.0
+    source: str = ""
+
+
+@dataclass(frozen=True)
 class CurrentIndicatorConfig:
     """Eq. 4: |I_max - I_i| <= dI + C_theta * |pitch|, fuzzified on u = |I_max - I_i| / (dI + C_theta|pitch|).
 
     ``membership`` gives the u values (u_full, u_zero) between which the per-motor
     slip confidence falls linearly from 1 to 0; u = 1 (the crisp condition) must lie
-    strictly between them so that confidence 0.5 is the crisp boundary.
+    strictly between them so that confidence 0.5 is the crisp boundary. ``terrain`` maps a
+    soil name to its :class:`TerrainTractionConfig` (soils not listed: the defaults), as pairs.
     """
 
     delta_fraction: float = 0.10                  # dI as a fraction of I_max (paper: 10 %)
@@ -237,6 +254,12 @@ class CurrentIndicatorConfig:
     max_traction_current_a: Mapping[str, float] | None = None  # measured I_max per motor, overrides the model
     min_sinkage_m: float = 1e-4                   # floor of the static sinkage used for the contact patch
     full_slip_shear: bool = True                  # I_max from the thrust reachable at 100 % slip (see docs)
+    load_transfer: bool = True                    # wheel loads from the suspension lever rule at the IMU pitch
+    terrain: tuple[tuple[str, TerrainTractionConfig], ...] = ()  # (soil name, entry) pairs: hashable
+
+    def traction(self, soil_name: str) -> TerrainTractionConfig:
+        """The terrain entry for ``soil_name`` (defaults where the soil is not listed)."""
+        return dict(self.terrain).get(soil_name, TerrainTractionConfig())
 
 
 @dataclass(frozen=True)
@@ -429,7 +452,7 @@ def _current_cfg(d: Any, where: str, motor_ids: set[str]) -> CurrentIndicatorCon
     if not isinstance(d, dict):
         raise ConfigError(f"{where}: expected a table")
     _check_keys(d, {"delta_fraction", "c_theta_a_rad", "c_theta_a_deg", "membership", "max_traction_current_a",
-                    "min_sinkage_m", "full_slip_shear"}, where)
+                    "min_sinkage_m", "full_slip_shear", "load_transfer", "terrain"}, where)
     base = CurrentIndicatorConfig()
     if "c_theta_a_deg" in d:
         c_theta = number(d, "c_theta_a_deg", where, minimum=0.0) * 180.0 / math.pi  # A/deg -> A/rad
@@ -448,6 +471,25 @@ def _current_cfg(d: Any, where: str, motor_ids: set[str]) -> CurrentIndicatorCon
             if k not in motor_ids:
                 raise ConfigError(f"{where}.max_traction_current_a: unknown motor id {k!r}")
             imax_map[k] = number(imax, k, f"{where}.max_traction_current_a", minimum=0.0, strict_min=True)
+    terr = d.get("terrain")
+    terr_map: dict[str, TerrainTractionConfig] = {}
+    if terr is not None:
+        if not isinstance(terr, dict):
+            raise ConfigError(f"{where}.terrain: expected tables [{where}.terrain.<soil name>]")
+        for soil_name, t in terr.items():
+            wt = f"{where}.terrain.{soil_name}"
+            if not isinstance(t, dict):
+                raise ConfigError(f"{wt}: expected a table")
+            _check_keys(t, {"rear_contact_ratio", "traction_factor", "source"}, wt)
+            src = t.get("source", "")
+            if not isinstance(src, str):
+                raise ConfigError(f"{wt}.source: expected a string, got {src!r}")
+            terr_map[soil_name] = TerrainTractionConfig(
+                rear_contact_ratio=number(t, "rear_contact_ratio", wt, default=0.0, minimum=0.0, maximum=0.9),
+                traction_factor=number(t, "traction_factor", wt, default=1.0, minimum=0.0, maximum=10.0,
+                                       strict_min=True),
+                source=src,
+            )
     return CurrentIndicatorConfig(
         delta_fraction=number(d, "delta_fraction", where, default=base.delta_fraction, minimum=0.0,
                             strict_min=True),
@@ -456,6 +498,8 @@ def _current_cfg(d: Any, where: str, motor_ids: set[str]) -> CurrentIndicatorCon
         max_traction_current_a=imax_map,
         min_sinkage_m=number(d, "min_sinkage_m", where, default=base.min_sinkage_m, minimum=0.0, strict_min=True),
         full_slip_shear=_bool(d, "full_slip_shear", where, base.full_slip_shear),
+        load_transfer=_bool(d, "load_transfer", where, base.load_transfer),
+        terrain=tuple(sorted(terr_map.items())),
     )
 
 

@@ -64,6 +64,13 @@ def test_soil_degrees_converted():
         (lambda d: d["indicators"]["encoder"].update(small=[0.3, 0.1, 0.2]), "non-decreasing"),
         (lambda d: d["indicators"]["current"].update(membership=[1.2, 1.5]), "u_full < 1 < u_zero"),
         (lambda d: d["indicators"]["current"].update(max_traction_current_a={"zz": 1.0}), "unknown motor id 'zz'"),
+        (lambda d: d["indicators"]["current"]["terrain"]["cmu_sandbox"].update(traction_factor=0.0),
+         "terrain.cmu_sandbox.traction_factor: must be > 0.0"),
+        (lambda d: d["indicators"]["current"]["terrain"]["cmu_sandbox"].update(rear_contact_ratio=0.95),
+         "terrain.cmu_sandbox.rear_contact_ratio: must be <= 0.9"),
+        (lambda d: d["indicators"]["current"]["terrain"]["cmu_sandbox"].update(grip=1), "unknown key(s) grip"),
+        (lambda d: d["indicators"]["current"]["terrain"].update(sand=3), "terrain.sand: expected a table"),
+        (lambda d: d["indicators"]["current"].update(load_transfer="yes"), "load_transfer"),
     ],
 )
 def test_rover_validation_names_the_field(mutate, message):
@@ -78,6 +85,18 @@ def test_measured_imax_override():
     d["indicators"]["current"]["max_traction_current_a"] = {"cl": 0.5}
     r = rover_from_dict(d)
     assert r.current.max_traction_current_a == {"cl": 0.5}
+
+
+def test_current_indicator_terrain_section(fluffy):
+    """Fluffy's front motors are out of the CI (Reina et al. Sec. IV-A) and the CMU sand is calibrated."""
+    assert [w.id for w in fluffy.wheels if not w.current_indicator] == ["fl", "fr"]
+    t = fluffy.current.traction("cmu_sandbox")
+    assert t.rear_contact_ratio == pytest.approx(0.6)
+    assert 0.9 < t.traction_factor < 1.1 and "calibrate-current" in t.source
+    other = fluffy.current.traction("dry_sand")  # not calibrated: the plain model
+    assert (other.rear_contact_ratio, other.traction_factor) == (0.0, 1.0)
+    assert fluffy.current.load_transfer is True
+    hash(fluffy)  # configs stay hashable (cached by the indicators' tests and helpers)
 
 
 def test_unknown_config_name_lists_shipped():

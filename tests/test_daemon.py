@@ -78,8 +78,10 @@ def test_publishes_fused_flag_and_indicators_per_wheel_update():
 
 def test_slipping_when_motors_at_imax():
     d, tr, clock = make()
-    imax = CurrentIndicator(d.rover, d.soil).max_traction_current_a(0.0)
-    drive(d, tr, clock, n=3, currents=imax)
+    ci = CurrentIndicator(d.rover, d.soil)
+    currents = np.full(len(d.rover.motors), 0.05)     # motors outside the CI (Fluffy's front ones): nominal
+    currents[[d.rover.motor_ids.index(m) for m in ci.motor_ids]] = ci.max_traction_current_a(0.0).ravel()
+    drive(d, tr, clock, n=3, currents=currents)
     assert aws(tr, Keys("rover"))[-1]["state"] == "SLIPPING"
 
 

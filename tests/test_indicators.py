@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from numpy.testing import assert_allclose
 
 from monitor.indicators import CurrentIndicator, EncoderIndicator, GyroIndicator
 from monitor.indicators.systems import ENCODER_RULES, GYRO_RULES
@@ -22,6 +23,13 @@ def _cached(cls, rover):
 @functools.cache
 def _ci(rover, soil):
     return CurrentIndicator(rover, soil)
+
+
+def _all_motors(ci, included_a, others_a=0.0):
+    """Currents in rover motor order from values for the CI's included motors (others: ``others_a``)."""
+    cur = np.full(len(ci.rover.motors), others_a, dtype=float)
+    cur[ci._motor_index] = included_a
+    return cur
 
 
 CENTROID = {"low": 1 / 6, "med": 0.5, "high": 5 / 6}  # centroids of the output triangles
@@ -152,27 +160,39 @@ def test_gi_two_pairs_on_husky(husky):
 
 def test_ci_flags_at_the_maximum_traction_current(fluffy, dry_sand):
     ci = CurrentIndicator(fluffy, dry_sand)
+    assert ci.motor_ids == ("cl", "rl", "cr", "rr")  # the paper leaves the front motors out (fluffy.toml)
     imax = ci.max_traction_current_a(0.0)
-    assert ci.evaluate(imax, 0.0).flag is True
-    assert ci.evaluate(imax * 0.5, 0.0).flag is False
+    assert ci.evaluate(_all_motors(ci, imax), 0.0).flag is True
+    assert ci.evaluate(_all_motors(ci, imax * 0.5), 0.0).flag is False
     # one motor far from I_max: not all-wheel slippage
     cur = imax.copy()
     cur[0] *= 0.5
-    assert ci.evaluate(cur, 0.0).flag is False
+    assert ci.evaluate(_all_motors(ci, cur), 0.0).flag is False
     # 10 % below I_max is the boundary of Eq. 3 (confidence 0.5)
-    inside, outside = ci.evaluate(imax * (0.9 + 1e-6), 0.0), ci.evaluate(imax * (0.9 - 1e-6), 0.0)
+    inside = ci.evaluate(_all_motors(ci, imax * (0.9 + 1e-6)), 0.0)
+    outside = ci.evaluate(_all_motors(ci, imax * (0.9 - 1e-6)), 0.0)
     assert inside.flag is True and outside.flag is False
     assert inside.confidence == pytest.approx(0.5, abs=1e-4) == outside.confidence
+    # Eq. 4 is two-sided: far above I_max is not "at the soil's limit"
+    assert ci.evaluate(_all_motors(ci, imax * 1.5), 0.0).flag is False
 
 
-def test_ci_pitch_widens_the_band(fluffy, dry_sand):
+def test_ci_pitch_widens_the_band_and_moves_the_load(fluffy, dry_sand):
     ci = CurrentIndicator(fluffy, dry_sand)
-    imax = ci.max_traction_current_a(0.0)
-    cur = imax * 0.85
-    assert ci.evaluate(cur, 0.0).flag is False
     pitch = math.radians(15)
-    assert ci.evaluate(ci.max_traction_current_a(pitch) * 0.85, pitch).flag is True
-    assert np.all(ci.max_traction_current_a(pitch) < imax)  # less normal load on a slope
+    imax0, imax = ci.max_traction_current_a(0.0), ci.max_traction_current_a(pitch)
+    assert ci.evaluate(_all_motors(ci, imax0 * 0.85), 0.0).flag is False
+    assert ci.evaluate(_all_motors(ci, imax * 0.85), pitch).flag is True  # C_theta |theta| widens the band
+    # climbing moves load from the front onto the centre and rear wheels (rocker-bogie lever rule)
+    assert np.all(imax > imax0)
+    w0, w = ci.wheel_loads_n(0.0)[0], ci.wheel_loads_n(pitch)[0]
+    front = [fluffy.wheel_index("fl"), fluffy.wheel_index("fr")]
+    assert np.all(w[front] < w0[front])
+    assert w.sum() == pytest.approx(fluffy.weight_n * math.cos(pitch))
+    # without load transfer (the paper's reading) every I_max falls with the slope
+    flat = dataclasses.replace(fluffy, current=dataclasses.replace(fluffy.current, load_transfer=False))
+    cf = CurrentIndicator(flat, dry_sand)
+    assert np.all(cf.max_traction_current_a(pitch) < cf.max_traction_current_a(0.0))
 
 
 @settings(max_examples=100, deadline=None)
@@ -181,8 +201,8 @@ def test_ci_confidence_falls_with_distance_from_imax(fluffy, dry_sand, f1, f2, p
     ci = _ci(fluffy, dry_sand)
     imax = ci.max_traction_current_a(pitch)
     near, far = sorted((abs(1 - f1), abs(1 - f2)))
-    c_near = ci.evaluate(imax * (1 - near), pitch).confidence
-    c_far = ci.evaluate(imax * (1 - far), pitch).confidence
+    c_near = ci.evaluate(_all_motors(ci, imax * (1 - near)), pitch).confidence
+    c_far = ci.evaluate(_all_motors(ci, imax * (1 - far)), pitch).confidence
     assert 0.0 <= c_far <= c_near + 1e-12 <= 1.0 + 1e-12
 
 
@@ -196,14 +216,18 @@ def test_ci_measured_imax_and_shared_motors(fluffy, husky, dry_sand):
 
 
 def test_ci_excluded_wheels(fluffy, dry_sand):
-    wheels = tuple(dataclasses.replace(w, current_indicator=w.axle != "front") for w in fluffy.wheels)
-    ci = CurrentIndicator(dataclasses.replace(fluffy, wheels=wheels), dry_sand)
+    wheels = tuple(dataclasses.replace(w, current_indicator=True) for w in fluffy.wheels)
+    all6 = CurrentIndicator(dataclasses.replace(fluffy, wheels=wheels), dry_sand)
+    assert all6.motor_ids == fluffy.motor_ids
+    ci = CurrentIndicator(fluffy, dry_sand)
     assert set(ci.motor_ids) == {"cl", "rl", "cr", "rr"}
     imax = ci.max_traction_current_a(0.0)
+    assert_allclose(imax, all6.max_traction_current_a(0.0)[all6._motor_index[ci._motor_index]])
     cur = np.zeros(6)
     for j, m in enumerate(ci.motor_ids):
         cur[fluffy.motor_ids.index(m)] = imax[j]
     assert ci.evaluate(cur, 0.0).flag is True  # the front motors (at 0 A) no longer matter
+    assert all6.evaluate(cur, 0.0).flag is False
     none = dataclasses.replace(fluffy, wheels=tuple(dataclasses.replace(w, current_indicator=False)
                                                     for w in fluffy.wheels))
     st_ = CurrentIndicator(none, dry_sand).evaluate(np.zeros(6))
@@ -230,21 +254,28 @@ def test_ci_fast_imax_equals_the_equations(fluffy, husky, dry_sand):
     from monitor.config import load_soil
     from monitor.indicators import equations as eq
 
-    for rover, soil in ((fluffy, dry_sand), (husky, load_soil("high_traction")), (fluffy, load_soil("loose_sand"))):
+    cmu = load_soil("cmu_sandbox")
+    for rover, soil in ((fluffy, dry_sand), (husky, load_soil("high_traction")), (fluffy, load_soil("loose_sand")),
+                        (fluffy, cmu)):
         ci = CurrentIndicator(rover, soil)
+        terr = rover.current.traction(soil.name)
+        if soil is cmu:
+            assert terr.rear_contact_ratio == pytest.approx(0.6) and terr.traction_factor != 1.0
         for pitch, roll in ((0.0, 0.0), (0.2, -0.05), (-0.3, 0.1)):
             got = ci.max_traction_current_a(pitch, roll)
+            loads = eq.suspension_loads_n(rover, pitch)[0] * math.cos(roll)
             for j, mid in enumerate(ci.motor_ids):
                 motor = rover.motor(mid)
                 torque = 0.0
-                for w in (w for w in rover.wheels if w.motor == mid):
-                    load = rover.mass_kg * 9.80665 * w.load_fraction * math.cos(pitch) * math.cos(roll)
-                    z = max(eq.bekker_static_sinkage(load, w.width_m, w.radius_m, soil.sinkage_exponent, soil.k_c,
-                                                     soil.k_phi), rover.current.min_sinkage_m)
-                    area = eq.contact_patch_area(z, w.width_m, w.radius_m)
-                    f = eq.max_tractive_force(area, soil.cohesion_pa, load, soil.friction_angle_rad)
+                for i, w in enumerate(rover.wheels):
+                    if w.motor != mid:
+                        continue
+                    z = max(eq.bekker_static_sinkage(loads[i], w.width_m, w.radius_m, soil.sinkage_exponent,
+                                                     soil.k_c, soil.k_phi), rover.current.min_sinkage_m)
+                    area = eq.contact_patch_area(z, w.width_m, w.radius_m, terr.rear_contact_ratio)
+                    f = eq.max_tractive_force(area, soil.cohesion_pa, loads[i], soil.friction_angle_rad)
                     f *= eq.shear_mobilization(1.0, area / w.width_m, soil.shear_modulus_m)
-                    torque += f * w.radius_m
+                    torque += terr.traction_factor * f * w.radius_m
                 expected = eq.max_traction_current(torque, 1.0, motor.gear_ratio, motor.torque_constant_nm_a,
                                                    motor.efficiency, motor.no_load_current_a)
                 assert got[j] == pytest.approx(expected, rel=1e-12)

@@ -60,9 +60,11 @@ def test_stale_inputs_within_twice_the_period_and_recovery(fluffy, dry_sand):
 def test_a_flag_raised_by_one_usable_indicator_is_slipping_even_if_another_is_stale(fluffy, dry_sand):
     from monitor.indicators import CurrentIndicator
 
-    imax = CurrentIndicator(fluffy, dry_sand).max_traction_current_a(0.0)
+    ci = CurrentIndicator(fluffy, dry_sand)
+    currents = np.full(len(fluffy.motors), 0.05)  # motors left out of the CI (if any) draw little
+    currents[[fluffy.motor_ids.index(m) for m in ci.motor_ids]] = ci.max_traction_current_a(0.0).ravel()
     m = AwsMonitor(fluffy, dry_sand)
-    m.update_wheels(wheels(fluffy, 1.0, currents=imax))  # no IMU: GI stale, CI warns (pitch assumed 0)
+    m.update_wheels(wheels(fluffy, 1.0, currents=currents))  # no IMU: GI stale, CI warns (pitch assumed 0)
     st = m.evaluate(1.0)
     assert st.state == "SLIPPING" and st.flag is True and "current" in st.reason
 
@@ -143,7 +145,8 @@ def test_encoder_reset_is_detected(fluffy, dry_sand):
 
 
 def test_replay_equals_live(fluffy, dry_sand):
-    drive = SimpleDrive(duration_s=50.0, seed=3)
+    # the paper's steepest platform (17 deg) after a short approach: gripping, then slipping
+    drive = SimpleDrive(duration_s=50.0, seed=3, flat_length_m=0.5, slope_rad=math.radians(17.0))
     samples = simulate_simple_drive(fluffy, dry_sand, drive)
     live = AwsMonitor(fluffy, dry_sand)
     msgs, live_out = [], []

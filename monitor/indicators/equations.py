@@ -11,12 +11,16 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from monitor.config import RoverConfig
+
 __all__ = [
     "longitudinal_speeds",
     "encoder_turn_rate",
     "bekker_static_sinkage",
     "contact_angle_from_sinkage",
     "contact_patch_area",
+    "SuspensionLoads",
+    "suspension_loads_n",
     "max_tractive_force",
     "shear_mobilization",
     "max_traction_current",
@@ -110,16 +114,95 @@ def contact_angle_from_sinkage(sinkage_m: ArrayLike, radius_m: float) -> ArrayLi
     return _out(np.arccos(1.0 - np.minimum(z, r) / r))
 
 
-def contact_patch_area(sinkage_m: ArrayLike, width_m: float, radius_m: float) -> ArrayLike:
-    """Contact patch A = b R theta0 of a rigid wheel: the wetted arc from the bottom to the entry angle.
+def contact_patch_area(sinkage_m: ArrayLike, width_m: float, radius_m: float,
+                       rear_ratio: float = 0.0) -> ArrayLike:
+    """Contact patch A = b R theta1 (1 + lambda) of a rigid wheel sunk by z, theta1 = acos(1 - z/R).
 
-    This is the area over which soil shear acts in Eq. 2 (the rear arc of a rigid
-    wheel on sand is small and neglected, as in Bekker's analysis).
+    The contact arc runs from the entry angle theta1 in front of the bottom dead centre to
+    the rear (exit) angle theta2 = -lambda theta1 behind it (Wong & Reece 1967; Wong 2001,
+    Sec. 2.7): soil that rebounds behind the bottom still bears on the rim and is sheared.
+    ``rear_ratio`` = lambda = 0 is Bekker's classic front-arc patch; it is a property of the
+    wheel on its soil (0.6 for a 50-60 mm wheel on the CMU testbed sand, fitted to the
+    testbed's measured drawbar pull, docs/sim.md). The contact length is ``A / b``.
     """
     b = float(_positive("width_m", width_m))
     r = float(_positive("radius_m", radius_m))
-    theta0 = np.asarray(contact_angle_from_sinkage(sinkage_m, r))
-    return _out(b * r * theta0)
+    lam = float(_finite("rear_ratio", rear_ratio))
+    if not 0.0 <= lam < 1.0:
+        raise ValueError(f"rear_ratio: must be in [0, 1), got {lam}")
+    theta1 = np.asarray(contact_angle_from_sinkage(sinkage_m, r))
+    return _out(b * r * theta1 * (1.0 + lam))
+
+
+class SuspensionLoads:
+    """Normal load per wheel from the body pitch: the suspension lever rule, precomputed for one rover.
+
+    Lever rule through the suspension, with the level-ground ``load_fraction`` s defining the
+    equivalent pivot positions: rocker-bogie for three axles per side (the rocker pivot carries
+    the front wheel and the bogie pivot; the bogie carries centre and rear), rigid two-axle
+    otherwise. The total normal load is ``m g cos(pitch)``; climbing (pitch > 0, nose up)
+    moves the centre of gravity's ground projection rearward by ``h_cg tan(pitch)``, with
+    ``h_cg`` the body origin's height over the contact points (from the wheel positions), so
+    the front wheels unload and the centre and rear wheels take more. Loads are clipped at 0
+    (lift-off). Moments of the tractive forces about the pivots are neglected. Other layouts
+    keep their level split times ``cos(pitch)``.
+
+    Every layout is written as ``W_j = m g cos(pitch) (p_j + q_j a_s)`` with the front share of
+    wheel j's side ``a_s = clip(u_s - v_s tan(pitch), 0, 1)``; the constants come from the config.
+    """
+
+    def __init__(self, rover: RoverConfig) -> None:
+        n = len(rover.wheels)
+        h_cg = -float(np.mean([w.position_m[2] for w in rover.wheels]))
+        p, q, side_of = np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.intp)
+        u: list[float] = []
+        v: list[float] = []
+        sides: dict[str, dict[str, int]] = {}
+        for i, w in enumerate(rover.wheels):
+            sides.setdefault(w.side, {})[w.axle] = i
+        for ax in sides.values():
+            f_side = sum(rover.wheels[i].load_fraction for i in ax.values())
+            x = {a: rover.wheels[i].position_m[0] for a, i in ax.items()}
+            f = {a: rover.wheels[i].load_fraction for a, i in ax.items()}
+            k = len(u)
+            if f_side > 0 and set(ax) == {"front", "center", "rear"}:
+                x_b = x["rear"] + (x["center"] - x["rear"]) * f["center"] / max(f["center"] + f["rear"], 1e-12)
+                x_p = x_b + (x["front"] - x_b) * f["front"] / f_side
+                c_frac = (x_b - x["rear"]) / (x["center"] - x["rear"])
+                u.append((x_p - x_b) / (x["front"] - x_b))
+                v.append(h_cg / (x["front"] - x_b))
+                for a, pp, qq in (("front", 0.0, 1.0), ("center", c_frac, -c_frac),
+                                  ("rear", 1.0 - c_frac, -(1.0 - c_frac))):
+                    p[ax[a]], q[ax[a]], side_of[ax[a]] = f_side * pp, f_side * qq, k
+            elif f_side > 0 and len(ax) == 2 and "front" in ax and "rear" in ax:
+                x_cg = (f["front"] * x["front"] + f["rear"] * x["rear"]) / f_side
+                u.append((x_cg - x["rear"]) / (x["front"] - x["rear"]))
+                v.append(h_cg / (x["front"] - x["rear"]))
+                p[ax["front"]], q[ax["front"]], side_of[ax["front"]] = 0.0, f_side, k
+                p[ax["rear"]], q[ax["rear"]], side_of[ax["rear"]] = f_side, -f_side, k
+            else:
+                u.append(0.0)
+                v.append(0.0)
+                for a, i in ax.items():
+                    p[i], q[i], side_of[i] = f[a], 0.0, k
+        self.weight_n = rover.weight_n
+        self._p, self._q, self._side = p, q, side_of
+        self._u, self._v = np.array(u), np.array(v)
+
+    def __call__(self, pitch_rad: ArrayLike) -> npt.NDArray[np.float64]:
+        """Loads [N], shape (T, n_wheels), for pitch [rad] of shape (T,) (or a scalar: T = 1)."""
+        pitch = np.atleast_1d(_finite("pitch_rad", pitch_rad)).ravel()
+        a = np.clip(self._u[None, :] - self._v[None, :] * np.tan(pitch)[:, None], 0.0, 1.0)  # (T, n_sides)
+        share = self._p[None, :] + self._q[None, :] * a[:, self._side]
+        return np.asarray(self.weight_n * np.cos(pitch)[:, None] * share, dtype=np.float64)
+
+
+def suspension_loads_n(rover: RoverConfig, pitch_rad: ArrayLike) -> npt.NDArray[np.float64]:
+    """Normal load per wheel [N] at body pitch ``pitch_rad`` (shape (T,) or scalar) -> shape (T, n_wheels).
+
+    The lever rule of :class:`SuspensionLoads` (which see) for ``rover``.
+    """
+    return SuspensionLoads(rover)(pitch_rad)
 
 
 def max_tractive_force(contact_area_m2: ArrayLike, cohesion_pa: float, load_n: ArrayLike,

@@ -6,7 +6,9 @@ given; the full terramechanics world lives in :mod:`monitor.sim.world`.
 Physics (per time step, quasi-static):
 
 * slope angle theta(x) along the path (flat approach, then a constant slope);
-* load per wheel W_i = m g f_i cos(theta) from the rover's load split f_i;
+* load per wheel W_i from the suspension lever rule at the slope angle (the same
+  :class:`~monitor.indicators.equations.SuspensionLoads` as the world and the CI: climbing
+  unloads the front wheels and loads the centre and rear ones);
 * resistance: gravity along the slope m g sin(theta) plus Bekker compaction
   resistance per wheel (Wong 2001, Eq. 2.64) from the static sinkage;
 * thrust per wheel from the Janosi-Hanamoto shear law integrated over the contact
@@ -85,7 +87,7 @@ def simulate_simple_drive(rover: RoverConfig, soil: SoilConfig, drive: SimpleDri
     n_steps = int(round(drive.duration_s / dt))
     radius = np.array([w.radius_m for w in rover.wheels])
     width = np.array([w.width_m for w in rover.wheels])
-    frac = np.array([w.load_fraction for w in rover.wheels])
+    suspension = eq.SuspensionLoads(rover)
     cpr = np.array([w.encoder_counts_per_rev for w in rover.wheels])
     motor_of = [rover.motor_ids.index(w.motor) for w in rover.wheels]
     motors = rover.motors
@@ -104,7 +106,7 @@ def simulate_simple_drive(rover: RoverConfig, soil: SoilConfig, drive: SimpleDri
     for step in range(n_steps):
         t = (step + 1) * dt
         theta = drive.slope_rad if x > drive.flat_length_m else 0.0
-        loads = rover.weight_n * frac * math.cos(theta)
+        loads = suspension(theta)[0]
         z = np.array([max(float(eq.bekker_static_sinkage(w, b, r, n, soil.k_c, soil.k_phi)), 1e-5)
                       for w, b, r in zip(loads, width, radius, strict=True)])
         z = np.minimum(z, 0.9 * radius)

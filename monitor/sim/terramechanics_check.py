@@ -9,6 +9,7 @@ r = 58 mm, b = 50 mm, on the ``cmu_sandbox`` soil). Prints a table; ``--plot`` w
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +78,15 @@ def _run(args: argparse.Namespace) -> int:
             f"{e.mean():+.2f} N; d(sinkage)/d(slip) measured {1e3 * sl_m:.1f} mm, model {1e3 * sl_p:.1f} mm"
         )
         print(f"  sinkage RMS error {1e3 * np.sqrt(np.mean(z * z)):.1f} mm (all slips)")
+        # steepest slope a rover of such wheels can hold: the largest pull coefficient DP/W at any
+        # slip balances the weight along the slope, tan(theta) = DP/W (compaction is inside DP)
+        hi = r["slip"] >= 0.85
+        if hi.any():
+            c_m = float(np.mean(r["drawbar_meas_n"][hi] / r["load_n"][hi]))
+            c_p = float(np.mean(r["drawbar_model_n"][hi] / r["load_n"][hi]))
+            print(f"  pull coefficient DP/W at slip >= 0.85: measured {c_m:.3f}, model {c_p:.3f} -> steepest "
+                  f"holdable slope {math.degrees(math.atan(max(c_m, 0.0))):.1f} / "
+                  f"{math.degrees(math.atan(max(c_p, 0.0))):.1f} deg")
     if args.plot:
         import matplotlib
 

@@ -35,6 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from monitor.config import GRAVITY_M_S2, RoverConfig, SoilConfig
+from monitor.indicators.equations import suspension_loads_n
 from monitor.sim.scenario import Scenario, Terrain
 from monitor.sim.terramechanics import WheelSoilTable, slip_from_speeds
 
@@ -91,45 +92,11 @@ def terrain_slope_rad(terrain: Terrain, p_m: npt.ArrayLike, dp_m: float = 1e-3) 
 def wheel_loads_n(rover: RoverConfig, pitch_rad: npt.ArrayLike) -> FloatArray:
     """Normal load per wheel [N] for body pitch ``pitch_rad`` (shape (T,)) -> shape (T, n_wheels).
 
-    Lever rule through the suspension, with the level-ground ``load_fraction`` s defining the
-    equivalent pivot positions: rocker-bogie for three axles per side (rocker pivot carries
-    front wheel + bogie pivot; bogie carries centre + rear), rigid two-axle otherwise.
-    Climbing (pitch > 0) shifts the centre of gravity's ground projection rearward by
-    ``h_cg tan(pitch)`` with ``h_cg`` the body origin's height over the contact points.
+    The rocker-bogie (or rigid two-axle) lever rule of
+    :func:`monitor.indicators.equations.suspension_loads_n`: one statement of the rover's
+    suspension geometry, which the current indicator also uses with the IMU pitch.
     """
-    pitch = np.atleast_1d(np.asarray(pitch_rad, dtype=np.float64))
-    n = len(rover.wheels)
-    total = rover.weight_n * np.cos(pitch)
-    h_cg = -float(np.mean([w.position_m[2] for w in rover.wheels]))
-    shift = -h_cg * np.tan(pitch)  # (T,)
-    loads = np.zeros((pitch.size, n))
-    sides: dict[str, dict[str, int]] = {}
-    for i, w in enumerate(rover.wheels):
-        sides.setdefault(w.side, {})[w.axle] = i
-    for ax in sides.values():
-        f_side = sum(rover.wheels[i].load_fraction for i in ax.values())
-        if f_side <= 0:
-            continue
-        x = {a: rover.wheels[i].position_m[0] for a, i in ax.items()}
-        f = {a: rover.wheels[i].load_fraction for a, i in ax.items()}
-        w_side = total * f_side
-        if set(ax) == {"front", "center", "rear"}:
-            x_b = x["rear"] + (x["center"] - x["rear"]) * f["center"] / max(f["center"] + f["rear"], 1e-12)
-            x_p = x_b + (x["front"] - x_b) * f["front"] / f_side
-            a_f = np.clip((x_p + shift - x_b) / (x["front"] - x_b), 0.0, 1.0)
-            c_frac = (x_b - x["rear"]) / (x["center"] - x["rear"])
-            loads[:, ax["front"]] = w_side * a_f
-            loads[:, ax["center"]] = w_side * (1 - a_f) * c_frac
-            loads[:, ax["rear"]] = w_side * (1 - a_f) * (1 - c_frac)
-        elif len(ax) == 2 and "front" in ax and "rear" in ax:
-            x_cg = (f["front"] * x["front"] + f["rear"] * x["rear"]) / f_side
-            a_f = np.clip((x_cg + shift - x["rear"]) / (x["front"] - x["rear"]), 0.0, 1.0)
-            loads[:, ax["front"]] = w_side * a_f
-            loads[:, ax["rear"]] = w_side * (1 - a_f)
-        else:
-            for a, i in ax.items():
-                loads[:, i] = total * f[a]
-    return loads
+    return suspension_loads_n(rover, np.asarray(pitch_rad, dtype=np.float64))
 
 
 def aws_truth(
