@@ -30,6 +30,7 @@ over motors (the fuzzy AND of "all motors meet Eq. 4").
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -41,6 +42,19 @@ from monitor.status import IndicatorStatus, Level
 __all__ = ["CurrentIndicator"]
 
 FloatArray = npt.NDArray[np.float64]
+
+
+def _mobilised(x: FloatArray) -> FloatArray:
+    """G(x) = 1 - (1 - e^-x) / x: the share of F_max a wheel mobilises at shear displacement ratio
+    x = s l / K (Janosi-Hanamoto integrated over the contact length); G(0) = 0, increasing to 1."""
+    safe = np.where(x > 1e-12, x, 1.0)
+    return np.asarray(np.where(x > 1e-12, 1.0 - (1.0 - np.exp(-x)) / safe, 0.5 * x), dtype=np.float64)
+
+
+# G on a dense grid, for inverting it with np.interp (G is smooth and increasing: the linear
+# interpolation error of x is below 1e-6 relative on this grid)
+_X_TABLE = np.concatenate([np.linspace(0.0, 1.0, 2001)[:-1], np.geomspace(1.0, 1e4, 6001)])
+_G_TABLE = _mobilised(_X_TABLE)
 
 
 class CurrentIndicator:
@@ -90,6 +104,10 @@ class CurrentIndicator:
         self._amps_per_nm = np.array([1.0 / (m.gear_ratio * m.efficiency * m.torque_constant_nm_a)
                                       for m in rover.motors])
         self._no_load_a = np.array([m.no_load_current_a for m in rover.motors])
+        self._contact_cache: tuple[Any, Any] | None = None
+        self._estimate_cache: tuple[Any, Any, Any] | None = None
+        self._last_attitude: tuple[Any, Any] | None = None
+        self._single_wheel_motors = bool(np.all(self._wheel_to_motor.sum(axis=0) <= 1.0))
         membership = self.settings.membership
         self._u = np.array([membership[0], 1.0, membership[1]])
         self._mu = np.array([1.0, 0.5, 0.0])
@@ -122,30 +140,115 @@ class CurrentIndicator:
         times the Janosi-Hanamoto share mobilised at 100 % slip over l (``full_slip_shear``)
         and the terrain's calibrated ``traction_factor``; a motor sums its wheels' torques F R.
         """
+        self._last_attitude = (pitch_rad, roll_rad)   # status_from finds the roll of these rows here
         pitch = np.asarray(pitch_rad, dtype=np.float64)
         roll = np.asarray(roll_rad, dtype=np.float64)
         if not (np.isfinite(pitch).all() and np.isfinite(roll).all()):
             raise ValueError("pitch_rad/roll_rad: non-finite value (NaN or inf)")
         shape = np.broadcast_shapes(pitch.shape, roll.shape)
-        w_n = self.wheel_loads_n(np.broadcast_to(pitch, shape), np.broadcast_to(roll, shape))  # (B, n_w)
-        r = self._radius
-        # Bekker static sinkage (x^e as exp(e log x): several times faster than a float power)
-        z = np.maximum(np.exp(self._sink_exp * np.log(np.maximum(w_n * self._sink_coef, 1e-300))),
-                       self.settings.min_sinkage_m)
-        theta1 = np.arccos(1.0 - np.minimum(z, r) / r)
-        length = r * theta1 * (1.0 + self.traction.rear_contact_ratio)                       # contact length
-        force = self._width * length * self.soil.cohesion_pa + w_n * self._tan_phi            # Eq. 2
-        if self.settings.full_slip_shear:
-            jj = length / self.soil.shear_modulus_m                                           # s l / K at s = 1
-            safe = np.where(jj > 1e-12, jj, 1.0)
-            force = force * np.where(jj > 1e-12, 1.0 - (1.0 - np.exp(-jj)) / safe, 0.5 * jj)
-        torque = (force * r) @ self._wheel_to_motor                                           # (B, n_motors)
+        _, _, _, f_max, mobilised = self._contact(np.broadcast_to(pitch, shape), np.broadcast_to(roll, shape))
+        force = f_max * mobilised if self.settings.full_slip_shear else f_max
+        torque = (force * self._radius) @ self._wheel_to_motor                                # (B, n_motors)
         i_max = self.traction.traction_factor * torque * self._amps_per_nm + self._no_load_a
         measured = np.isfinite(self._measured)
         if measured.any():
             i_max = np.where(measured[None, :], self._measured[None, :], i_max)
         i_max = i_max[:, self._motor_index]
         return np.asarray(i_max.reshape(shape + (len(self.motor_ids),)), dtype=np.float64)
+
+    def _contact(self, pitch: FloatArray, roll: FloatArray
+                 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Per wheel (B, n_wheels): load W, static sinkage z, contact length l, Eq. 2 F_max over l,
+        and the Janosi-Hanamoto share of F_max mobilised at 100 % slip, G(l / K).
+
+        The last result is kept (one entry, keyed by the exact attitude values): the CI's
+        I_max and the per-wheel estimates of the same sample share one computation."""
+        key = (pitch.shape, pitch.tobytes(), roll.tobytes())
+        if self._contact_cache is not None and self._contact_cache[0] == key:
+            return self._contact_cache[1]
+        w_n = self.wheel_loads_n(pitch, roll)
+        r = self._radius
+        # Bekker static sinkage (x^e as exp(e log x): several times faster than a float power)
+        z = np.maximum(np.exp(self._sink_exp * np.log(np.maximum(w_n * self._sink_coef, 1e-300))),
+                       self.settings.min_sinkage_m)
+        theta1 = np.arccos(1.0 - np.minimum(z, r) / r)
+        length = r * theta1 * (1.0 + self.traction.rear_contact_ratio)                       # contact length
+        f_max = self._width * length * self.soil.cohesion_pa + w_n * self._tan_phi            # Eq. 2
+        jj = length / self.soil.shear_modulus_m                                               # s l / K at s = 1
+        safe = np.where(jj > 1e-12, jj, 1.0)
+        mobilised = np.where(jj > 1e-12, 1.0 - (1.0 - np.exp(-jj)) / safe, 0.5 * jj)
+        out = (w_n, z, length, f_max, mobilised)
+        self._contact_cache = (key, out)
+        return out
+
+    def wheel_estimates(self, current_a: FloatArray, pitch_rad: FloatArray,
+                        roll_rad: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+        """Slip ratio and sinkage of every wheel from the motor currents and the attitude.
+
+        The CI's own contact model, read the other way round: a wheel's thrust at slip s is the
+        Janosi-Hanamoto shear integrated over its contact length l (Wong, *Theory of Ground
+        Vehicles*, Eq. 2.56), F(s) = kappa F_max G(s l / K), G(x) = 1 - (1 - e^-x) / x, and the
+        motor's current gives the thrust, F r = (I - I_0) N eta k_t summed over the motor's
+        wheels. Solving for s gives the slip (negative for a braking torque); a current at or
+        above the full-slip value gives s = +-1 (the wheel spins; the CI's Eq. 3 case). This is
+        the "shear stress-shear displacement relationship" route to quantitative slippage that
+        Reina et al. cite ([17]); it inherits the model's assumptions (static Bekker sinkage,
+        rigid wheel, no rolling-resistance torque) and the current noise, and is scored against
+        ground truth by ``slipmon evaluate``. Motors with a measured ``max_traction_current_a``
+        scale the model's F_max to that current. Sinkage: the static Bekker sinkage z under the
+        wheel's load, at most R (no slip-sinkage: a lower bound on a slipping wheel).
+
+        Parameters
+        ----------
+        current_a : (B, n_motors) motor currents in rover motor order [A].
+        pitch_rad, roll_rad : (B,) attitude [rad] (roll 0 when None).
+
+        Returns
+        -------
+        slip (B, n_wheels) in [-1, 1], sinkage_m (B, n_wheels) [m], both in rover wheel order.
+        """
+        cur = np.atleast_2d(np.asarray(current_a, dtype=np.float64))
+        pitch = np.atleast_1d(np.asarray(pitch_rad, dtype=np.float64))
+        roll = np.zeros_like(pitch) if roll_rad is None else np.atleast_1d(np.asarray(roll_rad, dtype=np.float64))
+        _, z, length, f_max, mobilised = self._contact(pitch, roll)
+        scale = np.full(len(self.rover.motors), self.traction.traction_factor)
+        measured = np.isfinite(self._measured)
+        if measured.any():   # a measured I_max: the F_max that delivers it at full slip
+            full = ((f_max * mobilised * self._radius) @ self._wheel_to_motor) * self._amps_per_nm
+            with np.errstate(divide="ignore", invalid="ignore"):
+                meas = (self._measured[None, :] - self._no_load_a[None, :]) / full
+            scale = np.where(measured[None, :], meas, scale[None, :])
+        wheel_scale = np.broadcast_to(scale, (cur.shape[0], len(self.rover.motors))) @ self._wheel_to_motor.T
+        capacity = wheel_scale * f_max * self._radius               # kappa F_max r per wheel [N m]
+        torque = (cur - self._no_load_a[None, :]) / self._amps_per_nm[None, :]   # motor torque at the wheels
+        jj = np.maximum(length / self.soil.shear_modulus_m, 1e-12)
+        sign = np.sign(torque)
+        demand = np.abs(torque)
+        if self._single_wheel_motors:
+            # one wheel per motor: G(s jj) = T / (kappa F_max r), inverted on a table of G
+            t_w = demand @ self._wheel_to_motor.T
+            ratio = np.where(capacity > 0, t_w / np.where(capacity > 0, capacity, 1.0), np.inf)
+            g_full = mobilised
+            x = np.interp(np.minimum(ratio, g_full), _G_TABLE, _X_TABLE)
+            slip = np.where(ratio >= g_full, 1.0, np.minimum(x / jj, 1.0))
+        else:
+            # several wheels per motor (skid-steer): sum_i cap_i G(s jj_i) = T, s by bisection
+            lo = np.zeros_like(demand)
+            hi = np.ones_like(demand)
+            full = (capacity * mobilised) @ self._wheel_to_motor
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                s_w = mid @ self._wheel_to_motor.T
+                got = (capacity * _mobilised(s_w * jj)) @ self._wheel_to_motor
+                below = got < demand
+                lo = np.where(below, mid, lo)
+                hi = np.where(below, hi, mid)
+            s_m = np.where(demand >= full, 1.0, 0.5 * (lo + hi))
+            slip = s_m @ self._wheel_to_motor.T
+        slip = slip * (sign @ self._wheel_to_motor.T)
+        # the rigid-wheel model cannot sink a wheel deeper than its radius (deep snow under a Husky)
+        return np.asarray(np.clip(slip, -1.0, 1.0), dtype=np.float64), np.asarray(np.minimum(z, self._radius),
+                                                                                  dtype=np.float64)
 
     def margins(self, current_a: FloatArray, pitch_rad: FloatArray, i_max_a: FloatArray) -> FloatArray:
         """u per motor: currents (B, n_all_motors) in rover motor order, pitch (B,), I_max (B, n_incl)."""
@@ -163,6 +266,21 @@ class CurrentIndicator:
         conf = np.min(self.membership(u), axis=-1)
         return conf, np.all(u <= 1.0, axis=-1), u
 
+    def _batch_estimates(self, current_a: FloatArray, pitch: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`wheel_estimates` of a whole batch, computed once for the batch's rows (the arrays
+        the caller passes to :meth:`status_from` row by row; the roll is the one given to the
+        last :meth:`max_traction_current_a` call for the same pitch array)."""
+        c = self._estimate_cache
+        if c is not None and c[0] is current_a and c[1] is pitch:
+            return c[2]  # type: ignore[no-any-return]
+        last = self._last_attitude
+        roll = None
+        if last is not None and last[0] is pitch and np.shape(last[1]) == np.shape(pitch):
+            roll = np.asarray(last[1], dtype=np.float64)
+        est = self.wheel_estimates(current_a, pitch, roll)
+        self._estimate_cache = (current_a, pitch, est)
+        return est
+
     def status_from(self, i: int, conf: FloatArray, flag: npt.NDArray[np.bool_], u: FloatArray,
                     current_a: FloatArray, i_max_a: FloatArray, pitch: FloatArray, stamp_s: float | None,
                     level: Level = Level.OK, reason: str = "") -> IndicatorStatus:
@@ -171,6 +289,11 @@ class CurrentIndicator:
             values[f"current_{m}_a"] = float(current_a[i, self._motor_index[j]])
             values[f"i_max_{m}_a"] = float(i_max_a[i, j])
             values[f"margin_{m}"] = float(u[i, j])
+        # per-wheel slip and sinkage from the same contact model (scored by slipmon evaluate)
+        slip, sinkage = self._batch_estimates(current_a, pitch)
+        for k, wid in enumerate(self.rover.wheel_ids):
+            values[f"slip_{wid}"] = float(slip[i, k])
+            values[f"sinkage_{wid}_m"] = float(sinkage[i, k])
         return IndicatorStatus(name=self.name, level=level, confidence=float(conf[i]), flag=bool(flag[i]),
                                reason=reason, stamp_s=stamp_s, values=values)
 
@@ -186,7 +309,7 @@ class CurrentIndicator:
             raise ValueError("current_a: non-finite value (NaN or inf)")
         if not (math.isfinite(pitch_rad) and math.isfinite(roll_rad)):
             raise ValueError("pitch_rad/roll_rad: non-finite value (NaN or inf)")
-        imax = self.max_traction_current_a(pitch_rad, roll_rad)[None, :]
-        pitch = np.array([pitch_rad])
+        pitch, roll = np.array([pitch_rad]), np.array([roll_rad])
+        imax = self.max_traction_current_a(pitch, roll).reshape(1, -1)
         conf, flag, u = self.confidences(cur[None, :], pitch, imax)
         return self.status_from(0, conf, flag, u, cur[None, :], imax, pitch, stamp_s)

@@ -1,0 +1,86 @@
+"""Per-wheel slip and sinkage estimates from the CI's contact model, read the other way round."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from monitor.config import load_rover, load_soil
+from monitor.indicators import AwsMonitor
+from monitor.indicators.current import CurrentIndicator, _mobilised
+from monitor.messages import ImuSample, WheelStates
+
+
+def forward_currents(ci, slip, pitch, roll=None):
+    """Motor currents that the model says the wheels draw at the given slips (B, n_wheels)."""
+    roll = np.zeros_like(pitch) if roll is None else roll
+    _, _, length, f_max, _ = ci._contact(pitch, roll)
+    thrust = ci.traction.traction_factor * f_max * _mobilised(np.abs(slip) * length / ci.soil.shear_modulus_m)
+    torque = (np.sign(slip) * thrust * ci._radius) @ ci._wheel_to_motor
+    return torque * ci._amps_per_nm + ci._no_load_a
+
+
+@pytest.mark.parametrize("rover, soil", [("fluffy", "cmu_sandbox"), ("fluffy", "dry_sand"), ("husky", "snow")])
+def test_estimates_invert_the_model(rover, soil):
+    r = load_rover(rover)
+    ci = CurrentIndicator(r, load_soil(soil))
+    rng = np.random.default_rng(4)
+    pitch = rng.uniform(-0.25, 0.25, 40)
+    roll = rng.uniform(-0.1, 0.1, 40)
+    # a motor driving several wheels (the Husky) gives them one common slip
+    per_motor = rng.uniform(-0.95, 0.95, (40, len(r.motors)))
+    slip = per_motor @ ci._wheel_to_motor.T
+    est, sinkage = ci.wheel_estimates(forward_currents(ci, slip, pitch, roll), pitch, roll)
+    np.testing.assert_allclose(est, slip, atol=2e-6)
+    assert np.all(sinkage > 0) and np.all(sinkage <= np.array([w.radius_m for w in r.wheels]))
+
+
+def test_full_slip_and_beyond_is_one_and_no_torque_is_zero():
+    ci = CurrentIndicator(load_rover("fluffy"), load_soil("cmu_sandbox"))
+    pitch = np.zeros(3)
+    full = forward_currents(ci, np.ones((1, 6)), pitch[:1])[0]
+    cur = np.stack([full, 1.5 * full, ci._no_load_a])
+    est, _ = ci.wheel_estimates(cur, pitch)
+    np.testing.assert_allclose(est[0], 1.0, atol=1e-5)
+    assert np.all(est[1] == 1.0)          # above the soil's limit: the wheel spins
+    assert np.all(est[2] == 0.0)          # only the no-load current: no thrust, no slip
+
+
+@settings(max_examples=60, deadline=None)
+@given(i1=st.floats(0.0, 0.6), di=st.floats(0.0, 0.3), pitch=st.floats(-0.3, 0.3))
+def test_more_current_never_means_less_slip(i1, di, pitch):
+    ci = CurrentIndicator(load_rover("fluffy"), load_soil("cmu_sandbox"))
+    cur = np.array([np.full(6, i1), np.full(6, i1 + di)])
+    est, _ = ci.wheel_estimates(cur, np.full(2, pitch))
+    assert np.all(est[1] >= est[0] - 1e-9)
+    assert np.all((-1.0 <= est) & (est <= 1.0))
+
+
+def test_the_ci_status_carries_the_estimates_live_and_in_replay():
+    """The values ``slip_<wheel>`` and ``sinkage_<wheel>_m`` that slipmon evaluate scores: the same
+    numbers from a live sample and from a batch replay."""
+    rover, soil = load_rover("fluffy"), load_soil("cmu_sandbox")
+    ci = CurrentIndicator(rover, soil)
+    rng = np.random.default_rng(9)
+    msgs = []
+    for k in range(30):
+        t = 1.0 + 0.02 * k
+        pitch = 0.2 * k / 30
+        cur = forward_currents(ci, np.full((1, 6), 0.03 * k), np.array([pitch]))[0] + rng.normal(0, 0.005, 6)
+        msgs.append(ImuSample(stamp_s=t - 0.001, gyro_rad_s=np.zeros(3), pitch_rad=pitch, roll_rad=0.01))
+        msgs.append(WheelStates(stamp_s=t, wheel_ids=rover.wheel_ids, steer_rad=np.zeros(6),
+                                rate_rad_s=np.full(6, 0.75), motor_ids=rover.motor_ids, current_a=cur))
+    live = AwsMonitor(rover, soil)
+    live_vals = []
+    for m in msgs:
+        live.update(m)
+        if isinstance(m, WheelStates):
+            live_vals.append(dict(live.evaluate(m.stamp_s).indicators["current"].values))
+    replayed = [dict(s.indicators["current"].values) for s in AwsMonitor(rover, soil).replay(msgs)]
+    assert replayed == live_vals
+    last = live_vals[-1]
+    expect, sink = ci.wheel_estimates(msgs[-1].current_a[None, :], np.array([0.2 * 29 / 30]), np.array([0.01]))
+    for j, wid in enumerate(rover.wheel_ids):
+        assert last[f"slip_{wid}"] == pytest.approx(expect[0, j], abs=1e-12)
+        assert last[f"sinkage_{wid}_m"] == pytest.approx(sink[0, j], abs=1e-15)
+    assert 0.5 < np.mean([last[f"slip_{w}"] for w in rover.wheel_ids]) < 1.0   # ~0.87 was driven
