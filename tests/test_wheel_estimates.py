@@ -84,3 +84,19 @@ def test_the_ci_status_carries_the_estimates_live_and_in_replay():
         assert last[f"slip_{wid}"] == pytest.approx(expect[0, j], abs=1e-12)
         assert last[f"sinkage_{wid}_m"] == pytest.approx(sink[0, j], abs=1e-15)
     assert 0.5 < np.mean([last[f"slip_{w}"] for w in rover.wheel_ids]) < 1.0   # ~0.87 was driven
+
+
+def test_a_measured_imax_scales_the_model():
+    """With a measured I_max for a motor, that current is full slip for its wheel."""
+    from dataclasses import replace
+
+    r = load_rover("fluffy")
+    measured = {m: 0.25 for m in r.motor_ids}
+    r2 = replace(r, current=replace(r.current, max_traction_current_a=measured))
+    ci = CurrentIndicator(r2, load_soil("cmu_sandbox"))
+    pitch = np.zeros(2)
+    no_load = ci._no_load_a
+    cur = np.stack([np.full(6, 0.25), no_load + 0.5 * (0.25 - no_load)])
+    est, _ = ci.wheel_estimates(cur, pitch)
+    np.testing.assert_allclose(est[0], 1.0, atol=1e-5)
+    assert np.all((0.0 < est[1]) & (est[1] < 1.0))

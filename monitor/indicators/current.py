@@ -211,15 +211,16 @@ class CurrentIndicator:
         pitch = np.atleast_1d(np.asarray(pitch_rad, dtype=np.float64))
         roll = np.zeros_like(pitch) if roll_rad is None else np.atleast_1d(np.asarray(roll_rad, dtype=np.float64))
         _, z, length, f_max, mobilised = self._contact(pitch, roll)
-        scale = np.full(len(self.rover.motors), self.traction.traction_factor)
         measured = np.isfinite(self._measured)
         if measured.any():   # a measured I_max: the F_max that delivers it at full slip
+            scale = np.full(len(self.rover.motors), self.traction.traction_factor)
             full = ((f_max * mobilised * self._radius) @ self._wheel_to_motor) * self._amps_per_nm
             with np.errstate(divide="ignore", invalid="ignore"):
                 meas = (self._measured[None, :] - self._no_load_a[None, :]) / full
-            scale = np.where(measured[None, :], meas, scale[None, :])
-        wheel_scale = np.broadcast_to(scale, (cur.shape[0], len(self.rover.motors))) @ self._wheel_to_motor.T
-        capacity = wheel_scale * f_max * self._radius               # kappa F_max r per wheel [N m]
+            wheel_scale = np.where(measured[None, :], meas, scale[None, :]) @ self._wheel_to_motor.T
+            capacity = wheel_scale * f_max * self._radius
+        else:
+            capacity = (self.traction.traction_factor * self._radius) * f_max   # kappa F_max r per wheel [N m]
         torque = (cur - self._no_load_a[None, :]) / self._amps_per_nm[None, :]   # motor torque at the wheels
         jj = np.maximum(length / self.soil.shear_modulus_m, 1e-12)
         sign = np.sign(torque)
