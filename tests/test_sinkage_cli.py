@@ -84,3 +84,25 @@ def test_bad_calibration_one_line_error(files, tmp_path, capsys):
     assert main(["sinkage", str(d / "w.png"), "--calib", str(out)]) == 2
     assert "outside" in capsys.readouterr().err
     assert main(["sinkage", str(d / "missing.png"), "--calib", str(d / "w.toml")]) == 2
+
+
+def test_benchmark_runs_pinned_and_reports_ratios():
+    """The speed benchmark (a command, not a timed test): it runs, pins itself to one core and
+    reports the rates and the ratios against its baselines (no assertion on speed)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "monitor.bench.sinkage", "--frames", "1", "--seconds", "0.05", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    res = json.loads(out.stdout)
+    assert res["threads"] == 1 and res["image"] == "640x480 BGR"
+    assert res["core"] is None or isinstance(res["core"], int)
+    for key in ("vse_frames_per_s", "vse_frames_per_cpu_s", "paper_edges_frames_per_s", "baseline_frames_per_s"):
+        assert res[key] > 0, key
+    assert res["ratio_vse_to_paper_time"] == pytest.approx(res["paper_edges_frames_per_s"] / res["vse_frames_per_s"])
+    assert len(res["load_average_1min_before_after"]) == 2

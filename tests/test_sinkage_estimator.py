@@ -238,3 +238,95 @@ def test_to_dict_is_json_ready(clean):
     d = json.loads(json.dumps(e.to_dict()))
     assert set(d) >= {"sinkage_m", "entry_angle_rad", "exit_angle_rad", "confidence", "level", "reason"}
     assert d["level"] == e.level.name
+
+
+def _sector_polygon(cal, theta0, theta1, r0, r1, n=40):
+    from monitor.sinkage import project_wheel_points
+
+    t = np.linspace(theta0, theta1, n)
+    xy = np.concatenate(
+        [
+            np.column_stack([r1 * np.sin(t), -r1 * np.cos(t)]),
+            np.column_stack([r0 * np.sin(t[::-1]), -r0 * np.cos(t[::-1])]),
+        ]
+    )
+    uv, _ = project_wheel_points(cal.homography, xy)
+    return np.round(uv).astype(np.int32)
+
+
+def test_no_soil_over_pattern_reports_mid_range_of_the_bound(clean):
+    """Soil below the outermost ring: sinkage is only bounded; the estimate is the middle of
+    [0, R (1 - cos(2 acos(r_e / R)))], r_e the outer edge of the outermost ring (closed form)."""
+    sc, _, cal = clean
+    r = sc.wheel.radius_m
+    t1 = math.radians(6.0)
+    s2 = replace(sc, soil=replace(sc.soil, entry_angle_rad=t1, exit_angle_rad=0.5 * t1, heap_height_m=0.0))
+    e = VisualSinkageEstimator(cal).estimate(render_wheel_image(s2))
+    r_e = cal.ring_radii_m[-1] + 0.5 * cal.ring_width_m
+    zmax = r * (1 - math.cos(2 * math.acos(r_e / r)))
+    assert e.level.usable and "no soil" in e.reason
+    np.testing.assert_allclose(e.sinkage_m, 0.5 * zmax, rtol=1e-12)
+    np.testing.assert_allclose(e.values["sinkage_upper_bound_m"], zmax, rtol=1e-12)
+    assert e.exit_angle_rad is None
+    assert abs(e.sinkage_m - s2.sinkage_m) <= 0.5 * zmax + 1e-12
+
+
+def test_unreadable_sector_at_the_contact_is_not_a_confident_wrong_answer(clean):
+    """Rings wiped out (flat grey: glare, heavy blur) over a sector that holds the entry
+    contact: the transition cannot be placed inside that run of unknown lines. The estimate
+    is refused or stays within 8 % R; it never bridges the gap to a far transition."""
+    sc, img, cal = clean
+    r = sc.wheel.radius_m
+    t1 = sc.soil.entry_angle_rad
+    for lo, hi in ((t1 - math.radians(12), t1 + math.radians(30)), (t1 - math.radians(4), t1 + math.radians(40))):
+        x = img.copy()
+        poly = _sector_polygon(cal, lo, hi, cal.ring_radii_m[0] - 0.003, r)
+        cv2.fillPoly(x, [poly], (150, 150, 150))
+        e = VisualSinkageEstimator(cal).estimate(x)
+        if e.level.usable:
+            assert abs(e.sinkage_m - sc.sinkage_m) / r <= 0.08, (e, lo, hi)
+        else:
+            assert e.reason
+
+
+def test_outer_rings_unread_near_contact_refused_or_close(clean):
+    """The outer rings unreadable around the front contact (only inner rings seen): the rim
+    contact would be extrapolated over several ring pitches, which the estimator refuses."""
+    sc, img, cal = clean
+    r = sc.wheel.radius_m
+    t1 = sc.soil.entry_angle_rad
+    x = img.copy()
+    k = len(cal.ring_radii_m)
+    poly = _sector_polygon(cal, 0.3 * t1, t1 + math.radians(40), cal.ring_radii_m[k // 2], r)
+    cv2.fillPoly(x, [poly], (150, 150, 150))
+    e = VisualSinkageEstimator(cal).estimate(x)
+    if e.level.usable:
+        assert abs(e.sinkage_m - sc.sinkage_m) / r <= 0.08, e
+    else:
+        assert "contact" in e.reason or "unreliable" in e.reason, e.reason
+
+
+@pytest.mark.parametrize("length_px", [4.0, 7.0])
+def test_motion_blur_along_the_contact_lines_is_not_read_as_soil(clean, length_px):
+    """Motion blur along the image direction of the radial lines at the entry contact wipes
+    the rings out there (and only there): the estimate is refused or within 8 % R."""
+    from monitor.sinkage import project_wheel_points
+
+    sc, img, cal = clean
+    r = sc.wheel.radius_m
+    t1 = sc.soil.entry_angle_rad + math.radians(10)
+    uv, _ = project_wheel_points(
+        cal.homography, np.array([[0.05 * math.sin(t1), -0.05 * math.cos(t1)], [r * math.sin(t1), -r * math.cos(t1)]])
+    )
+    ang = math.atan2(uv[1, 1] - uv[0, 1], uv[1, 0] - uv[0, 0])
+    n = int(math.ceil(length_px)) | 1
+    kern = np.zeros((n, n), np.float32)
+    c = n // 2
+    for t in np.linspace(-length_px / 2, length_px / 2, 8 * n):
+        kern[int(round(c + t * math.sin(ang))), int(round(c + t * math.cos(ang)))] += 1
+    x = cv2.filter2D(img, -1, kern / kern.sum())
+    e = VisualSinkageEstimator(cal).estimate(x)
+    if e.level.usable:
+        assert abs(e.sinkage_m - sc.sinkage_m) / r <= 0.08, e
+    else:
+        assert e.reason

@@ -63,7 +63,8 @@ class EstimatorSettings:
         Standard deviation of the Gaussian filter applied across lines (along the
         rings), which suppresses sensor noise, grains and pebbles but not the rings.
     min_contrast_dn : float
-        Smallest ring contrast (8-bit grey levels) ever accepted as an edge.
+        Smallest ring contrast (8-bit grey levels) ever accepted as a ring; the detection
+        floor is the larger of this and 4x the noise of the contrast estimate.
     match_threshold : float
         Normalised cross-correlation a ring window must reach with the ideal ring
         profile to count as "ring visible" (method ``rings``).
@@ -81,7 +82,7 @@ class EstimatorSettings:
     max_angle_rad: float = math.radians(95.0)
     radial_step_m: float = 0.0002
     smoothing_rad: float = math.radians(0.75)
-    min_contrast_dn: float = 5.0
+    min_contrast_dn: float = 2.0
     match_threshold: float = 0.6
     fit_rings: int = 5
     method: str = "rings"

@@ -66,15 +66,23 @@ def _sinkage(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from monitor.sinkage.evaluate import evaluate_directory, format_table, score_frames
+    from monitor.sinkage.evaluate import (
+        evaluate_directory,
+        format_confidence_table,
+        format_table,
+        score_by_confidence,
+        score_frames,
+    )
 
     frames = evaluate_directory(args.directory, method=args.method)
     scores = score_frames(frames)
+    by_conf = score_by_confidence(frames)
     if args.json:
         print(
             json.dumps(
                 {
                     "scores": [s.to_dict() for s in scores],
+                    "by_confidence": [s.to_dict() for s in by_conf],
                     "frames": [
                         {
                             "name": f.name,
@@ -82,6 +90,8 @@ def _evaluate(args: argparse.Namespace) -> int:
                             "true_sinkage_m": f.true_sinkage_m,
                             "sinkage_m": f.sinkage_m,
                             "error_pct_r": f.error_pct_r,
+                            "confidence": f.confidence,
+                            "reason": f.reason,
                             "conditions": f.conditions,
                         }
                         for f in frames
@@ -93,6 +103,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     else:
         print(f"{len(frames)} frames from {args.directory} (errors: |z_est - z_true| in % of wheel radius)")
         print(format_table(scores))
+        print()
+        print("Usable frames by confidence (does the confidence predict the error?):")
+        print(format_confidence_table(by_conf))
     return 0
 
 

@@ -16,7 +16,7 @@ swaps the sides.
 Steps, all vectorised (OpenCV + numpy; no Python loop over pixels or lines):
 
 1. ROI: the annulus holding the rings, sampled along radial lines every
-   ``angular_step`` (0.25 deg default; paper 1 deg) by **one** ``cv2.remap`` whose map
+   ``angular_step`` (0.5 deg default; paper 1 deg) by **one** ``cv2.remap`` whose map
    (wheel-plane polar grid -> image pixel through the homography) is built once per
    calibration. Each line holds, for every ring, a window one ring pitch wide.
 2. Filtering: a Gaussian across lines (along the rings) against noise, grains and
@@ -27,12 +27,17 @@ Steps, all vectorised (OpenCV + numpy; no Python loop over pixels or lines):
    is "wheel", with fewer "soil"; the contact angle is the wheel/soil transition.
    *rings* method (default, beyond the paper): each ring window is matched against the
    ideal ring profile (normalised cross-correlation, immune to lighting gain and
-   shadows) and must show a contrast >= max(C/2, floor, noise); every ring then has
-   its own covered/visible transition angle, found by a least-error step fit along
-   the lines. Those transitions are points of the soil line in the wheel plane; the
-   outermost few are fitted with a straight line (total least squares, one outlier
-   pass) and intersected with the rim circle r = R, which gives the contact angles
-   to a fraction of the ring pitch instead of the paper's one-pitch resolution.
+   shadows) with a detection floor set by the measured noise; lines that cannot tell
+   soil from lost contrast (no ring seen, soil-free antipode unreadable, ring modulation
+   degraded by blur along the line) are "unknown", and long runs of them are barriers.
+   Every ring then has its own covered/visible change point over angle (a maximum-sum
+   interval over the lines of a side, bracketed by known lines, located where the ring's
+   contrast crosses half its visible level). Those transitions are points of the soil
+   line in the wheel plane; the outermost few are fitted with a straight line (total
+   least squares, one outlier pass), checked to be a plausible soil line, and intersected
+   with the rim circle r = R, which gives the contact angles to a fraction of the ring
+   pitch instead of the paper's one-pitch resolution; the extrapolation to the rim sets
+   part of the confidence.
 4. Sinkage from the entry angle, a confidence in [0, 1] and a level with a reason.
 """
 
@@ -62,6 +67,10 @@ __all__ = [
 ]
 
 F32 = NDArray[np.float32]
+# Smallest confidence accepted when only the entry contact was found (exit side unseen).
+_ONE_SIDED_MIN_CONF = 0.35
+# ... and when the rear side shows no soil over the pattern (shallow exit).
+_SHALLOW_EXIT_MIN_CONF = 0.25
 
 
 @dataclass(frozen=True)
@@ -382,14 +391,32 @@ class VisualSinkageEstimator:
             wheel_line = None
 
         # --- rings: matched filter per ring window, all round the wheel
-        win = prof_all.reshape(self.n_all, k, n)
-        wc = win - win.mean(axis=2, keepdims=True)
-        corr = wc @ self._tmpl  # (2M, K): <x - mean, t>
-        norm = np.sqrt(np.einsum("ijk,ijk->ij", wc, wc)) + 1e-6
+        # Window statistics as matrix products (the template is zero-mean, so <x, t> is
+        # already <x - mean, t>; the centred norm from the sums of x and x^2).
+        wflat = prof_all.reshape(self.n_all * k, n)
+        ones_n = np.ones(n, np.float32)
+        wsum = (wflat @ ones_n).reshape(self.n_all, k)
+        wsq = ((wflat * wflat) @ ones_n).reshape(self.n_all, k)
+        corr = (wflat @ self._tmpl).reshape(self.n_all, k)  # (2M, K): <x - mean, t>
+        wmean = wsum / n
+        norm = np.sqrt(np.maximum(wsq - wsum * wmean, 0.0)) + 1e-6
         ncc = corr / norm
         amp = corr * self._tmpl_amp  # least-squares ring contrast, DN (gap - ring)
         vis_all = (ncc >= s.match_threshold) & (amp >= np.maximum(floor, 0.25 * c_all)[:, None])
         vis_all &= valid_all[:, None]
+        # Ring modulation relative to the local brightness (immune to shadows and light level):
+        # the best visible ring of each line against the whole pattern's typical value. Blur
+        # along a line's radial direction (motion blur) lowers it on every ring of that line,
+        # soil does not lower the rings it leaves visible: such a "degraded" line cannot tell
+        # hidden from covered and is treated as unknown.
+        rel = amp / np.maximum(wmean, 1.0)
+        rel_line = np.where(vis_all, rel, 0.0).max(axis=1)  # (N + Nref,)
+        full = valid_all & (vis_all.sum(axis=1) >= max(2, (3 * k) // 4))
+        degraded = np.zeros(self.n_all, dtype=bool)
+        if np.count_nonzero(full) >= 10:
+            rel_ref = float(np.median(rel_line[full]))
+            degraded = valid_all & (rel_line < 0.45 * rel_ref)
+            vals["ring_modulation_ref"] = rel_ref
         vis = vis_all[:nlow]
         amp = amp[:nlow]
         # Soil-free reference: where the opposite line (upper half) is in view but shows
@@ -398,7 +425,8 @@ class VisualSinkageEstimator:
         ref_bad = valid_all[anti] & (vis_all[anti].mean(axis=1) < 0.5)
         # A line with no ring visible at all carries no boundary (soil beyond the innermost
         # ring, or rings unresolved / occluded): unknown rather than evidence of soil.
-        known = valid & ~ref_bad & vis.any(axis=1)
+        known = valid & ~ref_bad & vis.any(axis=1) & ~degraded[:nlow]
+        vals["lines_degraded_fraction"] = float(np.count_nonzero(degraded[:nlow]) / max(1, valid.sum()))
         vals["lines_unknown_fraction"] = float(np.count_nonzero(valid & ref_bad) / max(1, valid.sum()))
         n_valid = int(valid.sum())
         frac_pattern = float(np.count_nonzero(vis.sum(axis=1) >= max(1, k // 2)) / max(1, n_valid))
@@ -447,37 +475,93 @@ class VisualSinkageEstimator:
         r = self.calib.radius_m
         no_soil = en.reason == "no soil" and ex.reason == "no soil"
         if no_soil:
-            # Soil below the whole pattern: only an upper bound is observable.
-            zmax = r - (self.calib.ring_radii_m[-1] + 0.5 * self.calib.ring_width_m)
+            # Soil below the whole pattern: the soil line stays outside the outer edge of the
+            # outermost ring, r_e. Modelled as a straight chord at distance >= r_e from the hub
+            # whose rear contact is not ahead of bottom-dead-centre (exit angle >= 0), the entry
+            # angle lies in [0, 2 acos(r_e / R)]: report the middle of that sinkage interval.
+            r_e = self.calib.ring_radii_m[-1] + 0.5 * self.calib.ring_width_m
+            half_ang = math.acos(min(1.0, r_e / r))
+            # "No soil" is a claim about the bottom of the pattern: it must have been read there.
+            near = np.abs(self.theta_rad) <= max(math.radians(20.0), 2.0 * half_ang)
+            n_near = int(np.count_nonzero(near))
+            read_frac = float(np.count_nonzero(known & near)) / float(max(1, n_near))
+            vals["bottom_read_fraction"] = read_frac
+            if read_frac < 0.8:
+                return SinkageEstimate.error(
+                    f"no soil boundary found, but only {100 * read_frac:.0f}% of the lines near the "
+                    "bottom are readable (blur, glare or out of frame)",
+                    vals,
+                ), analysis
+            zmax = r * (1.0 - math.cos(min(math.pi / 2, 2.0 * half_ang)))
             z = 0.5 * zmax
             ang = math.acos(1.0 - z / r)
-            conf = 0.5 * min(1.0, frac_pattern / 0.5)
+            half_pct = 100.0 * z / r
+            conf = min(0.8, max(0.15, 0.8 * (1.0 - half_pct / 10.0))) * min(1.0, frac_pattern / 0.5)
             vals["sinkage_upper_bound_m"] = zmax
+            level = Level.OK if half_pct <= 4.0 and conf >= 0.4 else Level.WARN
             return SinkageEstimate(
-                Level.OK,
-                f"no soil over the pattern: sinkage below {zmax * 1e3:.1f} mm",
+                level,
+                f"no soil over the pattern: sinkage below {zmax * 1e3:.1f} mm, reported mid-range",
                 z,
                 ang,
-                ang,
+                None,
                 conf,
                 vals,
             ), analysis
         if a_en is None:
             why = en.reason if s.method == "rings" else "no wheel/soil line transition (edges method)"
+            if why == "no soil":
+                deg = 100.0 * vals.get("lines_degraded_fraction", 0.0)
+                why = (
+                    "no soil boundary on the entry side although the exit side has one "
+                    f"(entry side unreadable: blur, glare or occlusion; {deg:.0f}% of lines degraded)"
+                )
             return SinkageEstimate.error(f"entry contact not found: {why}", vals), analysis
         z = r * (1.0 - math.cos(a_en))
         contrast_term = min(1.0, max(0.0, (roi_contrast / floor - 2.0) / 6.0))
-        conf = en.quality * min(1.0, en.n_rings / 3.0) * contrast_term
+        conf = en.quality * min(1.0, (en.n_rings + 1.0) / 4.0) * contrast_term
+        if s.method == "rings" and en.points.shape[0]:
+            # Extrapolation from the outermost observed boundary point to the rim: the soil
+            # line may bend in the unobserved band (bow wave), so the sinkage uncertainty grows
+            # with the angle spanned, ~ R sin(theta) * d_theta; rings outside that point whose
+            # transition was not seen (unresolved, unreadable) widen the band.
+            rr = np.hypot(en.points[:, 0], en.points[:, 1])
+            j = int(np.argmax(rr))
+            th_out = math.atan2(abs(float(en.points[j, 0])), -float(en.points[j, 1]))
+            n_missing = int(np.count_nonzero(np.asarray(self.calib.ring_radii_m) > rr[j] + 1e-9))
+            sigma_pct = 35.0 * math.sin(max(a_en, 0.0)) * max(0.0, a_en - th_out)
+            vals["extrapolation_deg"] = math.degrees(max(0.0, a_en - th_out))
+            vals["rings_beyond_boundary"] = float(n_missing)
+            vals["extrapolation_sinkage_pct_r"] = sigma_pct
+            if n_missing >= 3 or sigma_pct > 4.0:
+                vals["rejected_sinkage_m"] = float(z)
+                return SinkageEstimate.error(
+                    f"entry contact not observed: soil line extrapolated {math.degrees(a_en - th_out):.1f} deg "
+                    f"past the outermost readable ring ({n_missing} rings beyond it unread)",
+                    vals,
+                ), analysis
+            conf *= math.exp(-((sigma_pct / 6.0) ** 2)) * math.exp(-((n_missing / 4.0) ** 2))
+        # A rear side with no soil over the pattern is information (a shallow exit, common
+        # for a driving wheel), not a failure; a rear side that could not be read is a warning
+        # sign for the whole frame (blur, glare, low light).
+        exit_unread = a_ex is None and ex.reason != "no soil"
         if a_ex is None:
-            conf *= 0.7
+            conf *= 0.7 if exit_unread else 0.85
         conf = float(min(1.0, max(0.0, conf)))
         reasons = []
         level = Level.OK
         if a_ex is None:
             reasons.append(f"exit contact not found: {ex.reason}")
             level = Level.WARN
-        if conf < 0.15:
+        one_sided_min = _ONE_SIDED_MIN_CONF if exit_unread else _SHALLOW_EXIT_MIN_CONF
+        if conf < 0.15 or (a_ex is None and conf < one_sided_min):
             vals["rejected_sinkage_m"] = float(z)
+            if a_ex is None and conf >= 0.15:
+                return SinkageEstimate.error(
+                    f"unreliable estimate: exit contact not found ({ex.reason}) and entry "
+                    f"confidence {conf:.2f}",
+                    vals,
+                ), analysis
             return SinkageEstimate.error(f"unreliable estimate (confidence {conf:.2f})", vals), analysis
         if conf < 0.4:
             reasons.append(f"low confidence {conf:.2f}")
@@ -531,6 +615,14 @@ class VisualSinkageEstimator:
         # Per ring: the covered interval [a, b) of lines that best explains covered/visible
         # (maximum-sum interval of +1 covered / -1 visible), starting within 45 deg of the bottom.
         g = (covered.astype(np.float32) - v.astype(np.float32)) * mf[:, None]
+        # A long run of unknown lines (unreadable or unresolved rings, out of frame) is a
+        # barrier: a covered interval must not bridge it (its end would be anywhere in it).
+        gap = max(2, int(round(math.radians(2.0) / step)))
+        idx1 = np.arange(nside)
+        prev_k = np.maximum.accumulate(np.where(m, idx1, -1))
+        next_k = np.minimum.accumulate(np.where(m, idx1, nside)[::-1])[::-1]
+        barrier = ~m & (next_k - prev_k - 1 > gap)
+        g[barrier] = -float(nside)
         a_k, b_k, val_k = _best_interval(g, amax)
         # Paper (edges): the same on the line classes (soil = fewer edges than expected).
         paper = None
@@ -568,8 +660,44 @@ class VisualSinkageEstimator:
         edge_ok = (ehi <= nside) & (
             (c_m[np.minimum(ehi, nside)] - c_m[elo]) >= (np.minimum(ehi, nside) - elo)
         )
+        # The transition must be bracketed tightly: the last known covered line before b and
+        # the first visible line at b at most ``gap`` lines apart (a transition inside a run of
+        # unknown lines - unresolved or unreadable rings - could be anywhere in that run).
+        idx_n = np.arange(nside)[:, None]
+        last_cov = np.maximum.accumulate(np.where(covered & m[:, None], idx_n, -1), axis=0)
+        first_vis = np.minimum.accumulate(
+            np.where(v & m[:, None], idx_n, nside)[::-1], axis=0
+        )[::-1]
+        lc = last_cov[np.maximum(bb - 1, 0), cols]
+        fv = first_vis[bb, cols]
+        bracket_ok = (lc >= 0) & (fv < nside) & (fv - lc <= gap)
+        edge_ok &= bracket_ok
         good = soil & (b_k < nside) & (b_k > 0) & edge_ok & (qual >= 0.3)
-        trans = np.where(good, 0.5 * (th[np.maximum(bb - 1, 0)] + th[bb]), np.nan)
+
+        # Sub-line, threshold-free location: where the ring's matched-filter amplitude crosses
+        # half its level on the visible side (normalised per ring, so a faint ring at low light
+        # or under blur is located as well as a bright one; the detection threshold only found
+        # the neighbourhood). Searched within +-hw lines of the coarse transition.
+        hw = max(2, int(round(math.radians(3.0) / step)))
+        offs = np.arange(-hw, hw + 1)
+        wi = np.clip(bb[None, :] + offs[:, None], 0, nside - 1)  # (2hw+1, K)
+        a_w = sn[wi, cols[None, :]]
+        ok_w = m[wi]
+        vis_side = (offs[:, None] >= 0) & ok_w
+        a_vis = np.where(vis_side, a_w, 0.0).sum(axis=0) / np.maximum(vis_side.sum(axis=0), 1)
+        half = 0.5 * a_vis
+        below = (a_w < half[None, :]) & ok_w & (offs[:, None] <= hw // 2)
+        j_lo = np.where(below.any(axis=0), (below * (offs[:, None] + hw + 1)).max(axis=0) - 1, -1)
+        j_hi = np.minimum(j_lo + 1, 2 * hw)
+        jl = np.maximum(j_lo, 0)
+        a0 = a_w[jl, cols]
+        a1 = a_w[j_hi, cols]
+        frac = np.clip((half - a0) / np.where(a1 - a0 > 1e-6, a1 - a0, 1e-6), 0.0, 1.0)
+        pos = wi[jl, cols] + frac * (wi[j_hi, cols] - wi[jl, cols])
+        refined = (j_lo >= 0) & (j_hi > j_lo) & (a_vis > 0) & ok_w[j_hi, cols]
+        pos = np.where(refined, pos, bb - 0.5)
+        th_at = np.interp(pos, np.arange(nside), th)
+        trans = np.where(good, th_at, np.nan)
         alo = np.maximum(0, a_k - kr)
         ahi = a_k + kr
         a_ok = (
@@ -607,6 +735,43 @@ class VisualSinkageEstimator:
                     [pts, np.column_stack([sign * rs * np.sin(starts[st]), -rs * np.cos(starts[st])])]
                 )
         angle, q_fit, pts_used = self._rim_intersection(pts, sign)
+        if angle is not None and pts_used.shape[0] >= 2:
+            # Evidence across lines: the fitted soil line must be a soil surface. (a) Not aimed
+            # at the hub: a boundary segment that runs radially (transitions of several rings at
+            # one angle: an occluder's edge, glare) is not a soil line, which meets the rim at
+            # two contacts, distance R cos((theta1 + theta2) / 2) >~ R/3 from the hub. (b) Where
+            # the fit is supported (from its innermost point to the contact), it must not cover
+            # rings that are seen.
+            cen = pts_used.mean(axis=0)
+            dxy = pts_used - cen
+            sxx, syy, sxy = float(dxy[:, 0] @ dxy[:, 0]), float(dxy[:, 1] @ dxy[:, 1]), float(dxy[:, 0] @ dxy[:, 1])
+            phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)  # principal axis (closed form, 2x2)
+            nrm = np.array([-math.sin(phi), math.cos(phi)])
+            dist = float(nrm @ cen)
+            if dist < 0:
+                nrm, dist = -nrm, -dist
+            ang_used = np.arctan2(sign * pts_used[:, 0], -pts_used[:, 1])
+            lo_a = float(ang_used.min()) - math.radians(3.0)
+            hi_a = float(angle)
+            sel = (th >= lo_a) & (th <= hi_a) & m
+            n_bad = n_pred = 0
+            if np.any(sel):
+                rk = np.asarray(self.calib.ring_radii_m)[None, :]
+                thv = th[sel][:, None]
+                proj = sign * float(nrm[0]) * rk * np.sin(thv) - float(nrm[1]) * rk * np.cos(thv)
+                under = proj > dist + 1.5 * self.calib.ring_pitch_m
+                n_pred = int(np.count_nonzero(under))
+                n_bad = int(np.count_nonzero(under & v[sel]))
+            if dist < self.calib.radius_m / 3.0 or (n_bad > 5 and n_bad > 0.25 * n_pred):
+                return _Side(
+                    None,
+                    0.0,
+                    0,
+                    "no soil line explains the ring boundary (occluder in front of the face?)",
+                    paper,
+                    pts_used,
+                    trans,
+                )
         q = float(np.mean(qual[use])) * q_fit
         return _Side(
             angle,

@@ -17,7 +17,19 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FrameResult", "GroupScore", "score_frames", "evaluate_directory", "format_table"]
+__all__ = [
+    "FrameResult",
+    "GroupScore",
+    "score_frames",
+    "score_by_confidence",
+    "evaluate_directory",
+    "format_table",
+    "format_confidence_table",
+    "TARGET_WORST_PCT_R",
+]
+
+TARGET_WORST_PCT_R = 8.0
+"""Issue 4 target for the worst error, % of R; a frame "passes" when usable and within it."""
 
 
 @dataclass(frozen=True)
@@ -33,6 +45,8 @@ class FrameResult:
     true_exit_angle_rad: float | None = None
     exit_angle_rad: float | None = None
     conditions: dict[str, Any] = field(default_factory=dict)
+    confidence: float = 0.0
+    reason: str = ""
 
     @property
     def usable(self) -> bool:
@@ -68,12 +82,18 @@ class GroupScore:
     paper_mean_pct_r: float
     paper_worst_pct_r: float
     exit_mean_deg: float
+    n_refused: int = 0
+    n_pass: int = 0
+
+    @property
+    def pass_fraction(self) -> float:
+        """Frames usable and within the 8 % R target, as a fraction of all frames (refusals fail)."""
+        return self.n_pass / self.n if self.n else float("nan")
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-            for k, v in self.__dict__.items()
-        }
+        d = dict(self.__dict__)
+        d["pass_fraction"] = self.pass_fraction
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
 
 
 def _stats(v: Sequence[float]) -> tuple[float, float]:
@@ -108,6 +128,8 @@ def _score(group: str, frames: Sequence[FrameResult]) -> GroupScore:
         pm,
         pw,
         float(np.mean(exits)) if exits else float("nan"),
+        n_refused=sum(1 for f in frames if not f.usable),
+        n_pass=sum(1 for e in errs if e <= TARGET_WORST_PCT_R),
     )
 
 
@@ -123,6 +145,17 @@ def score_frames(
         )
         for val in values:
             out.append(_score(f"{key}={val}", [f for f in frames if str(f.conditions.get(key)) == val]))
+    return out
+
+
+def score_by_confidence(
+    frames: Sequence[FrameResult], edges: Sequence[float] = (0.0, 0.25, 0.4, 0.6, 0.8, 1.01)
+) -> list[GroupScore]:
+    """Scores of the usable frames binned by the estimator's confidence (does it predict the error?)."""
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        sel = [f for f in frames if f.usable and lo <= f.confidence < hi]
+        out.append(_score(f"confidence [{lo:.2f}, {min(hi, 1.0):.2f}{')' if hi <= 1.0 else ']'}", sel))
     return out
 
 
@@ -181,6 +214,8 @@ def evaluate_directory(directory: str | Path, method: str | None = None) -> list
                 true_exit_angle_rad=truth.get("exit_angle_rad"),
                 exit_angle_rad=res.exit_angle_rad if res is not None else None,
                 conditions=dict(truth.get("conditions", {})),
+                confidence=float(res.confidence) if res is not None else 0.0,
+                reason=res.reason if res is not None else "cannot read image",
             )
         )
     if not results:
@@ -195,14 +230,28 @@ def format_table(scores: Sequence[GroupScore]) -> str:
         return "-" if not math.isfinite(x) else f"{x:.2f}"
 
     lines = [
-        "| group | frames | usable (OK+WARN) | OK | mean err %R (usable) | worst %R (usable) "
-        "| mean %R (OK) | worst %R (OK) | paper method mean %R | paper worst %R | exit angle err deg |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| group | frames | usable (OK+WARN) | OK | refused (ERROR) | mean err %R (usable) | worst %R (usable) "
+        "| mean %R (OK) | worst %R (OK) | pass: usable and <= 8 %R, of all | paper method mean %R "
+        "| paper worst %R | exit angle err deg |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s in scores:
+        pf = "-" if not math.isfinite(s.pass_fraction) else f"{100 * s.pass_fraction:.0f} %"
         lines.append(
-            f"| {s.group} | {s.n} | {s.n_usable} | {s.n_ok} | {f(s.mean_pct_r)} | {f(s.worst_pct_r)} "
-            f"| {f(s.mean_ok_pct_r)} | {f(s.worst_ok_pct_r)} | {f(s.paper_mean_pct_r)} "
-            f"| {f(s.paper_worst_pct_r)} | {f(s.exit_mean_deg)} |"
+            f"| {s.group} | {s.n} | {s.n_usable} | {s.n_ok} | {s.n_refused} | {f(s.mean_pct_r)} "
+            f"| {f(s.worst_pct_r)} | {f(s.mean_ok_pct_r)} | {f(s.worst_ok_pct_r)} | {pf} "
+            f"| {f(s.paper_mean_pct_r)} | {f(s.paper_worst_pct_r)} | {f(s.exit_mean_deg)} |"
         )
+    return "\n".join(lines)
+
+
+def format_confidence_table(scores: Sequence[GroupScore]) -> str:
+    """Markdown table of :func:`score_by_confidence` (usable frames per confidence bin)."""
+
+    def f(x: float) -> str:
+        return "-" if not math.isfinite(x) else f"{x:.2f}"
+
+    lines = ["| confidence | usable frames | mean err %R | worst %R |", "|---|---|---|---|"]
+    for s in scores:
+        lines.append(f"| {s.group.removeprefix('confidence ')} | {s.n} | {f(s.mean_pct_r)} | {f(s.worst_pct_r)} |")
     return "\n".join(lines)
