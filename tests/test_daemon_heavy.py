@@ -43,6 +43,15 @@ def _camera(tmp_path):
     return scene, str(calib), png.tobytes()
 
 
+def first_estimate_is_right(tr, k, png, scene):
+    """Publish one frame of camera fl; its estimate comes back, usable and within 8 % of R."""
+    tr.publish(k.camera("fl"), png, json.dumps({"stamp_s": 1.0}).encode())
+    assert wait_for(lambda: published(tr, k.sinkage("fl")))
+    est = published(tr, k.sinkage("fl"))[0]
+    assert est["level"] in ("OK", "WARN") and est["stamp_s"] == 1.0, est
+    assert abs(est["sinkage_m"] - scene.sinkage_m) < 0.08 * scene.wheel.radius_m
+
+
 def test_vse_estimates_are_published_and_failures_never_stop_the_flag(tmp_path, monkeypatch):
     scene, calib, png = _camera(tmp_path)
     tr, clock = InMemoryTransport(), FakeClock()
@@ -50,11 +59,7 @@ def test_vse_estimates_are_published_and_failures_never_stop_the_flag(tmp_path, 
     d.start()
     k = Keys("rover")
     try:
-        tr.publish(k.camera("fl"), png, json.dumps({"stamp_s": 1.0}).encode())
-        assert wait_for(lambda: published(tr, k.sinkage("fl")))
-        est = published(tr, k.sinkage("fl"))[0]
-        assert est["level"] in ("OK", "WARN") and est["stamp_s"] == 1.0, est
-        assert abs(est["sinkage_m"] - scene.sinkage_m) < 0.08 * scene.wheel.radius_m
+        first_estimate_is_right(tr, k, png, scene)
         # a corrupt frame: an ERROR estimate with a reason, and the AWS flag keeps coming
         tr.publish(k.camera("fl"), png[: len(png) // 3])
         assert wait_for(lambda: len(published(tr, k.sinkage("fl"))) == 2)
@@ -129,10 +134,7 @@ def test_vse_in_a_child_process_survives_the_child_being_killed(tmp_path):
     d.start()
     k = Keys("rover")
     try:
-        tr.publish(k.camera("fl"), png, json.dumps({"stamp_s": 1.0}).encode())
-        assert wait_for(lambda: published(tr, k.sinkage("fl")))
-        est = published(tr, k.sinkage("fl"))[0]
-        assert abs(est["sinkage_m"] - scene.sinkage_m) < 0.08 * scene.wheel.radius_m
+        first_estimate_is_right(tr, k, png, scene)
         pid = d._vse_runner.pid
         assert pid is not None and pid != os.getpid()
         os.kill(pid, signal.SIGKILL)
