@@ -81,6 +81,29 @@ def test_learning_happens_on_tiny_set() -> None:
     assert np.corrcoef(pred[:, 2], y[:, 2])[0, 1] > 0.9
 
 
+def test_parallel_folds_match_in_process_and_noise_levels() -> None:
+    """Folds in 2 spawned worker processes give the same nets as in-process (seeded, 1 thread)."""
+    from monitor.contact.training import sensor_noise_std
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(1)
+    x, y = _toy(24, rng)
+    noise = sensor_noise_std(np.tile([[0, 100]], (24, 1)), (0.1, 0.1, 0.2), (0.01, 0.01, 0.01), 0.004, 0.04, 320)
+    kw = dict(folds=2, epochs=2, patience=2, hidden=4, seed=3, progress=False, noise_std=noise)
+    a = train_cnn(x, y, workers=1, **kw)
+    b = train_cnn(x, y, workers=2, **kw)
+    assert a.best_fold == b.best_fold
+    for k, v in a.net.state_dict().items():
+        torch.testing.assert_close(v, b.net.state_dict()[k], rtol=0, atol=0)
+    # white noise through an orthogonal DWT: same level; block averaging by q divides by sqrt(q)
+    long = sensor_noise_std(np.array([[0, 100], [0, 1280]]), (0.1, 0.1, 0.2), (0.01,) * 3, 0.004, 0.04, 320)
+    np.testing.assert_allclose(long[0, :3], [0.1, 0.1, 0.2])
+    np.testing.assert_allclose(long[1, :3], np.array([0.1, 0.1, 0.2]) / 2.0)
+    np.testing.assert_allclose(long[0, 6], 0.004 / np.sqrt(2.0))
+    with pytest.raises(ValueError, match="noise_std"):
+        train_cnn(x, y, noise_std=noise[:3], **{k: v for k, v in kw.items() if k != "noise_std"})
+
+
 def _save_small(path, n_features: int = 40) -> TwoBranchCNN:
     net = TwoBranchCNN(n_features, hidden=8)
     save_checkpoint(
@@ -171,3 +194,12 @@ def test_shipped_estimator_and_bad_input() -> None:
     with pytest.raises(ValueError, match="carries no values"):
         ContactEstimate(1.0, 1.0, 1.0, Level.ERROR, "x")
     assert not math.isnan(float(est.predict(imp.ft, imp.imu).D2_m or 0.0))
+    # the frozen TorchScript path that serves predictions computes what the eager network does
+    x = np.random.default_rng(0).normal(size=(5, 12, est.n_features)).astype(np.float32)
+    with torch.no_grad():
+        eager = est.model.net(torch.from_numpy(x / est.model.input_scale.numpy()[None, :, None]))
+    eager_m = (eager * est.model.target_std + est.model.target_mean).numpy() / 1000.0
+    np.testing.assert_allclose(est.predict_features(x), eager_m, atol=1e-6)
+    np.testing.assert_allclose(est.predict_features(x[:1]), eager_m[:1], atol=1e-6)
+    with pytest.raises(ValueError, match=r"\(B, 12,"):
+        est.predict_features(x[:, :, :10])

@@ -19,6 +19,8 @@ def feet() -> list:
         for terr in ("garnet_sand", "desert_sand")
         for sl in (0.0, 10.0)
     ]
+    # two more planar feet at a low and a high carriage speed (same batch: no extra time steps)
+    specs += [ImpactSpec("planar_foot", "garnet_sand", 0.0, 0.0, v, 40.0) for v in (0.05, 0.25)]
     return simulate_impacts(specs, seed=3)
 
 
@@ -32,13 +34,13 @@ def test_force_control_holds_fg(feet) -> None:
 
 
 def test_sinkage_ordering_and_softer_soil(feet) -> None:
-    by = {(i.spec.mode, i.spec.terrain, round(math.degrees(i.spec.slope_rad))): i for i in feet}
+    by = {(i.spec.mode, i.spec.terrain, round(math.degrees(i.spec.slope_rad))): i for i in feet[:-2]}
     # smaller contact area -> higher pressure -> deeper (locked rim vs planar foot)
     assert by["locked_wheel", "garnet_sand", 0].sinkage_m > by["planar_foot", "garnet_sand", 0].sinkage_m
     # desert sand (k_phi 1.5 MN) is softer than garnet sand (k_phi 2.4 MN)
     assert by["planar_foot", "desert_sand", 0].sinkage_m > by["planar_foot", "garnet_sand", 0].sinkage_m
-    # an uphill slope adds backward load: more slippage
-    assert by["planar_foot", "desert_sand", 10].d2_m > by["planar_foot", "desert_sand", 0].d2_m
+    # an uphill slope adds backward load on the sole, against the forward drag of the transition
+    assert by["planar_foot", "desert_sand", 10].d1_m > by["planar_foot", "desert_sand", 0].d1_m
     for imp in feet:
         assert imp.sinkage_m > 0
         assert imp.t_state1_s < imp.t_state2_s < imp.t_state3_s
@@ -61,23 +63,60 @@ def test_sensor_rates_and_shapes(feet) -> None:
 
 
 def test_deterministic() -> None:
-    spec = [ImpactSpec("planar_foot", "quartz_sand", 0.0, 0.0, 0.1, 30.0)]
-    a = simulate_impacts(spec, seed=5)[0]
-    b = simulate_impacts(spec, seed=5)[0]
-    c = simulate_impacts(spec, seed=6)[0]
+    spec = ImpactSpec("planar_foot", "quartz_sand", 0.0, 0.0, 0.1, 30.0)
+    a, c = simulate_impacts([spec, spec], seed=5)  # impact i draws its noise from [seed, i]
+    b = simulate_impacts([spec], seed=5)[0]
     np.testing.assert_array_equal(a.ft, b.ft)
     assert not np.array_equal(a.ft, c.ft)
-    assert a.sinkage_m == b.sinkage_m
+    assert a.sinkage_m == b.sinkage_m  # an impact does not depend on its batch-mates
+    # the truth is noise-free, but the force controller acts on noisy readings: nearly the same
+    assert c.sinkage_m == pytest.approx(a.sinkage_m, abs=1e-5)
 
 
 def test_millet_mode_ordering_from_physics() -> None:
     specs = [ImpactSpec(mode, "millet", 0.0, 0.0, 0.15, 27.0) for mode in ("planar_foot", "locked_wheel")]
-    specs.append(ImpactSpec("driving_wheel", "millet", 0.0, 0.0, 0.2, 27.0))
+    specs.append(ImpactSpec("driving_wheel", "millet", 0.0, 0.0, 0.3, 27.0))  # short period T = 6 pi r / V
     pf, lw, dw = simulate_impacts(specs, seed=1)
+    # contact area / pressure (Bekker) and the turning rim's slip-sinkage
     assert pf.sinkage_m < lw.sinkage_m < dw.sinkage_m
-    assert pf.d1_m < lw.d1_m < dw.d1_m
-    # both feet slide grossly on millet during the stance (D2 nearly equal); the turning wheel slips most
-    assert max(pf.d2_m, lw.d2_m) < dw.d2_m
+    # the feet are carried forward at V until F_g is reached (Algorithm 1): the deeper rim takes
+    # longer to reach F_g, so it is dragged further (D1 = -d1 < 0 for omega = 0)
+    assert lw.d1_m < pf.d1_m < 0.0
+    assert lw.t_state2_s - lw.t_state1_s > pf.t_state2_s - pf.t_state1_s
+
+
+def test_feet_dragged_at_v_until_fg(feet) -> None:
+    """Transitional slippage of a foot: the carriage's V times t1, less the leg's spring lag."""
+    slow, fast = feet[-2:]
+    for imp in (slow, fast):
+        t1 = imp.t_state2_s - imp.t_state1_s
+        drag = imp.spec.speed_m_s * t1
+        # the sole lags its reference by at most (shear strength / k_x): ~40 N tan(38 deg) / 2 kN/m
+        assert 0.0 < imp.travel1_m <= drag + 1e-3
+        assert imp.travel1_m > drag - 0.02
+    assert fast.d1_m < slow.d1_m < 0.0
+
+
+def test_driving_wheel_kinematics_imposed_by_testbed() -> None:
+    """The carriage imposes V, the servo omega = V / (r (1 - s_c)): D2 = (r omega - V) t2 + compliance."""
+    from dataclasses import replace
+
+    from monitor.contact.config import load_wheel_leg
+
+    spec = [ImpactSpec("driving_wheel", "desert_sand", 0.0, 0.0, 0.2, 40.0)]
+    rolling = simulate_impacts(spec, seed=4)[0]
+    leg = load_wheel_leg()
+    assert leg.commanded_slip == 0.0
+    np.testing.assert_allclose(rolling.omega_rad_s, 0.2 / leg.wheel_radius_m)
+    # omega r = V: only the leg's horizontal compliance separates the axle from the carriage
+    assert abs(rolling.d2_m) < 0.005 and abs(rolling.d1_m) < 0.005
+    t2 = rolling.t_state3_s - rolling.t_state2_s
+    np.testing.assert_allclose(rolling.travel2_m, 0.2 * t2, atol=0.005)
+    slipping = simulate_impacts(spec, replace(leg, commanded_slip=0.05), seed=4)[0]
+    t2 = slipping.t_state3_s - slipping.t_state2_s
+    expected = (slipping.omega_rad_s * leg.wheel_radius_m - 0.2) * t2
+    np.testing.assert_allclose(slipping.d2_m, expected, atol=0.005)
+    assert slipping.d2_m > 0.03
 
 
 def test_dataset_sizes_and_io(tmp_path) -> None:
@@ -106,3 +145,20 @@ def test_spec_validation() -> None:
         ImpactSpec("driving_wheel", "millet", 0, 0, 0.0, 30)
     with pytest.raises(ValueError, match="unknown terrain"):
         simulate_impacts([ImpactSpec("planar_foot", "mud", 0, 0, 0.1, 30)])
+
+
+def test_wheel_leg_config_validates_testbed_fields() -> None:
+    import copy
+
+    from monitor.config import ConfigError, read_toml
+    from monitor.contact.config import contact_config_dir, wheel_leg_from_dict
+
+    raw = read_toml(contact_config_dir() / "wheel_leg.toml")
+    bad = copy.deepcopy(raw)
+    bad["testbed"]["commanded_slip"] = 0.6
+    with pytest.raises(ConfigError, match="commanded_slip"):
+        wheel_leg_from_dict(bad)
+    bad = copy.deepcopy(raw)
+    bad["controller"]["leg_stiffness_x_n_m"] = 0.0
+    with pytest.raises(ConfigError, match="leg_stiffness_x_n_m"):
+        wheel_leg_from_dict(bad)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -39,7 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", default=None, help="dataset directory (nm.npz); default: simulate 12 impacts")
     p.add_argument("--repeats", type=int, default=50)
     p.add_argument("--train", action="store_true", help="also time training epochs on the Nm train split")
-    p.add_argument("--threads", type=int, default=2, help="threads for the training timing")
+    p.add_argument(
+        "--threads", type=int, default=1, help="threads for the training timing (compared with 2 in the same run)"
+    )
     p.add_argument("--json", action="store_true")
 
 
@@ -88,6 +91,12 @@ def run(args: argparse.Namespace) -> int:
         def cnn(xb: Any = xb) -> object:
             return est.predict_features(xb)
 
+        xt = torch.from_numpy(xb / est.model.input_scale.numpy()[None, :, None]).float()
+
+        def cnn_eager(xt: Any = xt) -> object:
+            with torch.inference_mode():
+                return est.model.net(xt)
+
         u = torch.zeros(1, 5)
 
         def ref27(u: Any = u) -> object:
@@ -104,14 +113,18 @@ def run(args: argparse.Namespace) -> int:
                 "features_min_ms": 1e3 * _MINS[id(feats)],
                 "cnn_ms": 1e3 * _median_s(cnn, args.repeats),
                 "cnn_min_ms": 1e3 * _MINS[id(cnn)],
+                "cnn_eager_ms": 1e3 * _median_s(cnn_eager, args.repeats),
                 "ref27_ms": 1e3 * _median_s(ref27, args.repeats),
             }
         )
     out: dict[str, Any] = {"threads": 1, "impacts": rows}
-    med = {k: statistics.median(r[k] for r in rows) for k in ("full_ms", "features_ms", "cnn_ms", "ref27_ms")}
+    keys = ("full_ms", "features_ms", "cnn_ms", "cnn_eager_ms", "ref27_ms")
+    med = {k: statistics.median(r[k] for r in rows) for k in keys}
     out["median"] = med
     out["ratio_full_over_features"] = med["full_ms"] / med["features_ms"]
     out["ratio_cnn_over_ref27"] = med["cnn_ms"] / med["ref27_ms"]
+    out["ratio_cnn_eager_over_frozen"] = med["cnn_eager_ms"] / med["cnn_ms"]
+    out["load_average"] = list(os.getloadavg())
     out["max_full_ms"] = max(r["full_ms"] for r in rows)
     out["min_of_min"] = {k: min(r[k] for r in rows) for k in ("full_min_ms", "features_min_ms", "cnn_min_ms")}
     out["median_of_min"] = {
@@ -132,17 +145,33 @@ def run(args: argparse.Namespace) -> int:
         x = torch.from_numpy(fs.x[:n_tr] / est.model.input_scale.numpy()[None, :, None]).float()
         y = torch.randn(n_tr, 3)
 
+        cpu_of: dict[int, float] = {}
+
         def epoch(net: torch.nn.Module, xx: torch.Tensor) -> float:
-            opt = torch.optim.Adam(net.parameters(), 1e-3)
+            opt = torch.optim.AdamW(net.parameters(), 1e-3, weight_decay=1e-4)
             t0 = time.perf_counter()
+            c0 = time.process_time()
             for s in range(0, n_tr, 32):
                 opt.zero_grad()
                 loss = eq4_loss(net(xx[s : s + 32]), y[s : s + 32])
                 loss.backward()  # type: ignore[no-untyped-call]
                 opt.step()
+            cpu_of[id(net)] = time.process_time() - c0
             return time.perf_counter() - t0
 
-        cnn_epoch = min(epoch(TwoBranchCNN(fs.x.shape[2]), x) for _ in range(2))
+        def cnn_epoch_s(threads: int) -> tuple[float, float]:
+            torch.set_num_threads(threads)
+            best = (float("inf"), float("inf"))
+            for _ in range(2):
+                net = TwoBranchCNN(fs.x.shape[2])
+                w = epoch(net, x)
+                best = min(best, (w, cpu_of[id(net)]))
+            return best
+
+        cnn_epoch, cnn_cpu = cnn_epoch_s(args.threads)
+        other = 2 if args.threads == 1 else 1
+        cnn_epoch_other, cnn_cpu_other = cnn_epoch_s(other)
+        torch.set_num_threads(args.threads)
         ref_epoch = min(epoch(Ref27Net(), torch.randn(n_tr, 5)) for _ in range(2))
         out["training"] = {
             "threads": args.threads,
@@ -150,13 +179,19 @@ def run(args: argparse.Namespace) -> int:
             "fold_train_rows": n_tr,
             "features_s": feat_s,
             "cnn_epoch_s": cnn_epoch,
+            "cnn_epoch_cpu_s": cnn_cpu,
+            f"cnn_epoch_s_{other}_threads": cnn_epoch_other,
+            f"cnn_epoch_cpu_s_{other}_threads": cnn_cpu_other,
+            "ratio_epoch_other_threads_over_this": cnn_epoch_other / cnn_epoch,
             "ref27_epoch_s": ref_epoch,
             "ratio_cnn_epoch_over_features": cnn_epoch / feat_s,
+            "load_average": list(os.getloadavg()),
         }
         info = model_dir / "training.json"
         if info.is_file():
             tr = json.loads(info.read_text())["nets"].get("normal", {})
             out["training"]["recorded_train_time_s"] = tr.get("train_time_s")
+            out["training"]["recorded_train_cpu_s"] = tr.get("train_cpu_s")
             out["training"]["recorded_epochs"] = [f["epochs_run"] for f in tr.get("folds", [])]
     if args.json:
         print(json.dumps(out, indent=1))
@@ -174,7 +209,8 @@ def run(args: argparse.Namespace) -> int:
         )
         print(
             f"median: full {med['full_ms']:.3f} ms (max {out['max_full_ms']:.3f}); full / features = "
-            f"{out['ratio_full_over_features']:.2f}; CNN / ref27 = {out['ratio_cnn_over_ref27']:.1f}"
+            f"{out['ratio_full_over_features']:.2f}; CNN / ref27 = {out['ratio_cnn_over_ref27']:.1f}; "
+            f"eager CNN / frozen CNN = {out['ratio_cnn_eager_over_frozen']:.2f}; load {out['load_average'][0]:.1f}"
         )
         if "training" in out:
             tr = out["training"]
@@ -183,7 +219,9 @@ def run(args: argparse.Namespace) -> int:
                 f"{tr['features_s']:.1f} s; "
                 f"one CNN epoch ({tr['fold_train_rows']} rows) {tr['cnn_epoch_s']:.2f} s = "
                 f"{tr['ratio_cnn_epoch_over_features']:.2f} x the feature step; "
-                f"ref27 epoch {tr['ref27_epoch_s']:.3f} s"
+                f"(CPU {tr['cnn_epoch_cpu_s']:.2f} s; with {other} threads {tr[f'cnn_epoch_s_{other}_threads']:.2f} s, "
+                f"{tr['ratio_epoch_other_threads_over_this']:.2f} x); "
+                f"ref27 epoch {tr['ref27_epoch_s']:.3f} s; load average {tr['load_average'][0]:.1f}"
                 + (
                     f"; recorded full training {tr['recorded_train_time_s']:.0f} s"
                     if tr.get("recorded_train_time_s")

@@ -6,6 +6,7 @@ import argparse
 import hashlib
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,31 @@ def _file_digest(path: Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()[:16]
+
+
+def _content_digest(path: Path) -> str:
+    """Digest of a dataset's arrays (names, dtypes, shapes, bytes), not of the .npz file.
+
+    A re-simulated dataset with the same seed has the same content but other zip time
+    stamps, so this is what identifies "the data the model was trained on".
+    """
+    import numpy as np
+
+    h = hashlib.sha256()
+    with np.load(path, allow_pickle=False) as z:
+        for k in sorted(z.files):
+            a = np.ascontiguousarray(z[k])
+            h.update(f"{k}:{a.dtype.str}:{a.shape}".encode())
+            h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (the fold workers)."""
+    import resource
+
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
 
 
 def _data_file(data: Path, name: str) -> Path:
@@ -41,21 +67,40 @@ def train_models(
     nets: list[str],
     progress: bool,
     loss: str = "std",
+    workers: int = 2,
+    batch: int = 32,
+    weight_decay: float = 1e-4,
+    augment: bool = True,
+    wheel_leg: str | None = None,
 ) -> dict[str, Any]:
     """Train the normal-terrain and millet nets (+ the ref. [27] baseline on driving-wheel data)."""
     import numpy as np
     import torch
 
     from monitor.contact.checkpoint import save_checkpoint
+    from monitor.contact.config import load_wheel_leg
     from monitor.contact.features import feature_length
-    from monitor.contact.training import build_features, ref27_inputs, split_indices, train_cnn, train_ref27
+    from monitor.contact.training import (
+        build_features,
+        ref27_inputs,
+        sensor_noise_std,
+        split_indices,
+        train_cnn,
+        train_ref27,
+    )
     from monitor.sim.impacts import load_dataset
+
+    leg = load_wheel_leg(wheel_leg)
 
     torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
     summary: dict[str, Any] = {
         "seed": seed,
         "threads": threads,
+        "workers": workers,
+        "batch": batch,
+        "weight_decay": weight_decay,
+        "augment_sensor_noise": augment,
         "folds": folds,
         "epochs_max": epochs,
         "patience": patience,
@@ -77,7 +122,20 @@ def train_models(
         modes = ds.mode[fs.index]
         tr, te = split_indices(list(modes), 0.2, seed)
         y = ds.targets_m()[fs.index]
+        noise = (
+            sensor_noise_std(
+                fs.segments[tr],
+                leg.force_noise_n,
+                leg.torque_noise_n_m,
+                leg.gyro_noise_rad_s,
+                leg.accel_noise_m_s2,
+                max_segment,
+            )
+            if augment
+            else None
+        )
         t1 = time.perf_counter()
+        cpu1 = _cpu_s()
         res = train_cnn(
             fs.x[tr],
             y[tr],
@@ -87,12 +145,18 @@ def train_models(
             seed=seed,
             progress=progress,
             loss=loss,
+            batch=batch,
+            weight_decay=weight_decay,
+            workers=workers,
+            threads=threads,
+            noise_std=noise,
         )
         t_train = time.perf_counter() - t1
+        cpu_train = _cpu_s() - cpu1
         meta = {
             "net": net_name,
             "dataset": str(path),
-            "dataset_sha256_16": _file_digest(path),
+            "dataset_sha256_16": _content_digest(path),
             "n_features": int(fs.x.shape[2]),
             "hidden": 64,
             "max_segment": max_segment,
@@ -126,6 +190,8 @@ def train_models(
             "best_fold": res.best_fold,
             "feature_time_s": t_feat,
             "train_time_s": t_train,
+            "train_cpu_s": cpu_train,
+            "load_average_at_end": list(os.getloadavg()),
         }
         if net_name == "normal":
             wheel_tr = tr[modes[tr] == "driving_wheel"]
@@ -209,7 +275,8 @@ def evaluate_models(model_dir: Path, data: Path) -> dict[str, Any]:
         entry = info["nets"].get(net, {})
         split = "all"
         rows = np.arange(len(ds))
-        if key in ("nm", "em") and entry.get("dataset_sha256_16") == _file_digest(path) and entry.get("limit") is None:
+        same_data = entry.get("dataset_sha256_16") in (_content_digest(path), _file_digest(path))
+        if key in ("nm", "em") and same_data and entry.get("limit") is None:
             rows = np.array(entry["test_index"], dtype=np.int64)
             split = "test (20 %)"
         ok, pred, failed = _predict_dataset(model_dir, net, ds, rows)
@@ -342,6 +409,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
         folds=args.folds,
         seed=args.seed,
         threads=args.threads,
+        workers=args.workers,
+        batch=args.batch,
+        weight_decay=args.weight_decay,
+        augment=not args.no_augment,
+        wheel_leg=args.wheel_leg,
         limit=args.limit,
         max_segment=args.max_segment,
         nets=nets,
@@ -399,11 +471,22 @@ def register(sub: Any) -> None:
     t.add_argument("data", help="dataset directory from `slipmon sim impacts` (nm.npz, em.npz)")
     t.add_argument("-o", "--output", required=True, help="model directory to write")
     t.add_argument("--nets", nargs="+", default=["normal", "millet"], choices=["normal", "millet"])
-    t.add_argument("--epochs", type=int, default=30)
-    t.add_argument("--patience", type=int, default=5, help="early stopping: epochs without a better val loss")
+    t.add_argument("--epochs", type=int, default=60)
+    t.add_argument("--patience", type=int, default=8, help="early stopping: epochs without a better val loss")
     t.add_argument("--folds", type=int, default=5)
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--threads", type=int, default=1, help="torch threads per training process")
+    t.add_argument(
+        "--workers", type=int, default=2, help="processes training cross-validation folds in parallel (1: in-process)"
+    )
+    t.add_argument("--batch", type=int, default=32, help="mini-batch size")
+    t.add_argument("--weight-decay", type=float, default=1e-4, help="AdamW weight decay")
+    t.add_argument(
+        "--no-augment",
+        action="store_true",
+        help="no sensor-noise augmentation (default: a fresh draw of the F/T and IMU white noise per epoch)",
+    )
+    t.add_argument("--wheel-leg", default=None, help="wheel-leg TOML whose sensor noise the augmentation uses")
     t.add_argument("--limit", type=int, default=None, help="train on a random subset of this many impacts")
     t.add_argument("--max-segment", type=int, default=320, help="longest segment before block averaging [samples]")
     t.add_argument(

@@ -54,7 +54,6 @@ class WheelLegConfig:
     foot_width_m: float
     foot_mass_kg: float
     ft_height_m: float
-    leg_height_m: float
     initial_height_m: float
     max_reach_m: float
     controller_rate_hz: float
@@ -67,8 +66,9 @@ class WheelLegConfig:
     kd_m_s_per_n: float
     leg_stiffness_n_m: float
     leg_damping_ratio: float
+    leg_stiffness_x_n_m: float
     period_factor: float
-    carriage_resistance: float
+    commanded_slip: float
     settle_time_s: float
     ft_rate_hz: float
     imu_rate_hz: float
@@ -86,7 +86,6 @@ _POSITIVE = {
     "foot_length_m",
     "foot_width_m",
     "foot_mass_kg",
-    "leg_height_m",
     "initial_height_m",
     "max_reach_m",
     "rate_hz",
@@ -96,6 +95,7 @@ _POSITIVE = {
     "stroke_max_m",
     "leg_stiffness_n_m",
     "leg_damping_ratio",
+    "leg_stiffness_x_n_m",
     "ft_rate_hz",
     "imu_rate_hz",
 }
@@ -117,7 +117,6 @@ def wheel_leg_from_dict(d: Mapping[str, Any], source: str = "<wheel_leg>") -> Wh
                 "foot_width_m",
                 "foot_mass_kg",
                 "ft_height_m",
-                "leg_height_m",
                 "initial_height_m",
                 "max_reach_m",
             ),
@@ -135,10 +134,11 @@ def wheel_leg_from_dict(d: Mapping[str, Any], source: str = "<wheel_leg>") -> Wh
                 "kd_m_s_per_n",
                 "leg_stiffness_n_m",
                 "leg_damping_ratio",
+                "leg_stiffness_x_n_m",
                 "period_factor",
             ),
         ),
-        ("testbed", ("carriage_resistance", "settle_time_s")),
+        ("testbed", ("commanded_slip", "settle_time_s")),
         ("sensors", ("ft_rate_hz", "imu_rate_hz", "force_bias_n", "gyro_noise_rad_s", "accel_noise_m_s2")),
     ):
         for k in keys:
@@ -151,6 +151,8 @@ def wheel_leg_from_dict(d: Mapping[str, Any], source: str = "<wheel_leg>") -> Wh
             f"{source}:controller.period_factor: T = k pi / omega needs k > 4 "
             f"(T > T_min = 4 pi / omega), got {out['period_factor']}"
         )
+    if not out["commanded_slip"] < 0.5:
+        raise ConfigError(f"{source}:testbed.commanded_slip: must be in [0, 0.5), got {out['commanded_slip']}")
     if out["max_reach_m"] <= out["initial_height_m"]:
         raise ConfigError(f"{source}:geometry.max_reach_m: must exceed initial_height_m (reach below the surface)")
     if abs(out["imu_rate_hz"] / out["ft_rate_hz"] - round(out["imu_rate_hz"] / out["ft_rate_hz"])) > 1e-9:

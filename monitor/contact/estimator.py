@@ -8,6 +8,8 @@ samples, NaN, no contact found or no lift-off give ``Level.ERROR`` with the reas
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -64,6 +66,24 @@ class ContactEstimate:
         }
 
 
+def _frozen(net: torch.nn.Module, n_features: int) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The network traced and frozen for inference (TorchScript: ~1.6x faster on one thread).
+
+    Same arithmetic as the eager module (a test holds them equal); falls back to the eager
+    module if tracing fails. Input shapes are checked by the caller, not by the traced graph.
+    """
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the shape check in forward() becomes a constant
+            with torch.inference_mode(False), torch.no_grad():
+                traced = torch.jit.trace(net, torch.zeros(2, 12, n_features))  # type: ignore[no-untyped-call]
+                fast = torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
+    except (RuntimeError, ValueError, TypeError):  # pragma: no cover - depends on the torch build
+        return net
+    out: Callable[[torch.Tensor], torch.Tensor] = fast
+    return out
+
+
 class ContactEstimator:
     """Two-branch CNN estimator of (H, D1, D2) for one wheel-leg impact.
 
@@ -91,12 +111,17 @@ class ContactEstimator:
         self.ft_rate_hz = float(self.model.meta.get("ft_rate_hz", 200.0))
         self.imu_rate_hz = float(self.model.meta.get("imu_rate_hz", 400.0))
         self._scale = self.model.input_scale.numpy()
+        self.n_features = int(self.model.meta["n_features"])
+        self._fast = _frozen(self.model.net, self.n_features)
 
     def predict_features(self, x: NDArray[np.float32]) -> NDArray[np.float64]:
         """(B, 12, N) feature matrices -> (B, 3) predictions (H, D1, D2) [m]."""
+        x = np.asarray(x, np.float32)
+        if x.ndim != 3 or x.shape[1] != 12 or x.shape[2] != self.n_features:
+            raise ValueError(f"expected input (B, 12, {self.n_features}), got {tuple(x.shape)}")
         xs = torch.from_numpy((np.asarray(x, np.float32) / self._scale[None, :, None]).astype(np.float32))
         with torch.inference_mode():
-            y = self.model.net(xs) * self.model.target_std + self.model.target_mean
+            y = self._fast(xs) * self.model.target_std + self.model.target_mean
         out: NDArray[np.float64] = y.numpy().astype(np.float64) / 1000.0
         return out
 

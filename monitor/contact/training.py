@@ -2,10 +2,11 @@
 
 Protocol: features for every impact; a seeded, mode-stratified 80/20 split; 5-fold
 cross-validation on the 80 % (each fold trains on four fifths with early stopping on the
-fifth's validation loss, Adam, batch 32); the fold with the lowest validation loss is the
-model kept; the 20 % test split is scored by ``slipmon contact evaluate``. Loss: Eq. (4),
-the summed squared error of H, D1, D2 (computed in millimetres; same minimiser as in
-metres). Deterministic for a seed on one thread count.
+fifth's validation loss, AdamW with weight decay, batch 32, optional sensor-noise
+augmentation; folds optionally in parallel worker processes); the fold with the lowest
+validation loss is the model kept; the 20 % test split is scored by
+``slipmon contact evaluate``. Loss: Eq. (4), the summed squared error of H, D1, D2
+(computed in millimetres; same minimiser as in metres). Deterministic for a seed on one thread count.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ __all__ = [
     "train_cnn",
     "train_ref27",
     "eq4_loss",
+    "sensor_noise_std",
 ]
 
 
@@ -103,6 +105,33 @@ def ref27_inputs(ds: Any, rows: Sequence[int], segments: NDArray[np.int64]) -> N
     return out
 
 
+def sensor_noise_std(
+    segments: NDArray[np.int64],
+    force_noise_n: Sequence[float],
+    torque_noise_n_m: Sequence[float],
+    gyro_noise_rad_s: float,
+    accel_noise_m_s2: float,
+    max_segment: int = DEFAULT_MAX_SEGMENT,
+) -> NDArray[np.float64]:
+    """Per-impact, per-channel white-noise level of the DWT detail coefficients, shape (n, 12).
+
+    The sensors' white noise (1 sigma; ``configs/contact/wheel_leg.toml``) passes an
+    orthogonal wavelet (db4) unchanged in level; block averaging a segment by ``q`` (longer
+    than ``max_segment``) divides it by sqrt(q), and the IMU's 2-tap anti-alias mean by sqrt(2).
+    """
+    seg = np.asarray(segments, dtype=np.int64).reshape(-1, 2)
+    q = np.maximum(1, np.ceil((seg[:, 1] - seg[:, 0]) / max_segment))
+    sig = np.array(
+        list(force_noise_n)
+        + list(torque_noise_n_m)
+        + [gyro_noise_rad_s / math.sqrt(2.0)] * 3
+        + [accel_noise_m_s2 / math.sqrt(2.0)] * 3,
+        dtype=float,
+    )
+    out: NDArray[np.float64] = sig[None, :] / np.sqrt(q)[:, None]
+    return out
+
+
 def split_indices(
     modes: Sequence[str], test_fraction: float = 0.2, seed: int = 0
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -166,10 +195,18 @@ def _fit(
     desc: str,
     progress: bool,
     weight: torch.Tensor | None = None,
+    weight_decay: float = 0.0,
+    noise: torch.Tensor | None = None,
+    lr_decay: bool = False,
 ) -> tuple[torch.nn.Module, float, int, list[float]]:
     w = torch.ones(3) if weight is None else weight
     gen = torch.Generator().manual_seed(seed)
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
+    sched = (
+        torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=max(1, patience // 3))
+        if lr_decay
+        else None
+    )
     best, best_state, best_epoch, bad = math.inf, copy.deepcopy(net.state_dict()), 0, 0
     hist: list[float] = []
     it: Any = range(epochs)
@@ -185,8 +222,13 @@ def _fit(
         total = 0.0
         for s in range(0, perm.numel(), batch):
             b = perm[s : s + batch]
+            xb = x_tr[b]
+            if noise is not None:
+                # physical augmentation: a fresh draw of the sensors' white noise (per impact and
+                # channel, in feature units; an orthogonal DWT keeps white noise white)
+                xb = xb + torch.randn(xb.shape, generator=gen) * noise[b][:, :, None] * (xb != 0)
             opt.zero_grad()
-            loss = eq4_loss((net(x_tr[b]) * t_std + t_mean) * w, y_tr[b] * w)
+            loss = eq4_loss((net(xb) * t_std + t_mean) * w, y_tr[b] * w)
             loss.backward()  # type: ignore[no-untyped-call]
             opt.step()
             total += float(loss.detach()) * b.numel()
@@ -194,6 +236,8 @@ def _fit(
         with torch.no_grad():
             val = float(eq4_loss((net(x_va) * t_std + t_mean) * w, y_va * w))
         hist.append(total / perm.numel())
+        if sched is not None:
+            sched.step(val)
         if bar is not None:
             bar.set_postfix(train=f"{hist[-1]:.3g}", val=f"{val:.3g}")
         if val < best - 1e-9:
@@ -220,12 +264,25 @@ def train_cnn(
     seed: int = 0,
     progress: bool = True,
     loss: str = "std",
+    weight_decay: float = 1e-4,
+    workers: int = 1,
+    threads: int = 1,
+    noise_std: NDArray[np.float64] | None = None,
+    lr_decay: bool = False,
 ) -> TrainResult:
     """Train the two-branch CNN on ``x`` (n, 12, N) -> ``y_m`` (n, 3) [m] with k-fold CV.
 
     ``loss``: ``"mm"`` is Eq. (4) on millimetres as written; ``"std"`` (default) is Eq. (4)
     with each parameter divided by its training-set standard deviation, so that the
     metre-scale slippage of a slipping wheel does not drown the millimetre-scale sinkage.
+
+    ``weight_decay``: AdamW's decoupled weight decay. ``lr_decay``: halve the learning rate
+    when the validation loss has not improved for ``patience // 3`` epochs. ``noise_std``
+    (n, 12), optional: each training row gets a fresh draw of white noise of this standard
+    deviation per channel at every epoch (feature units before scaling; see
+    :func:`sensor_noise_std`), on its non-padded coefficients. ``workers`` > 1 trains the
+    folds in that many spawned processes of ``threads`` torch threads each; the result is the
+    same as with ``workers = 1`` on the same thread count.
     """
     if loss not in ("std", "mm"):
         raise ValueError(f"loss must be 'std' or 'mm', got {loss!r}")
@@ -237,33 +294,46 @@ def train_cnn(
     y_mm = torch.from_numpy((y_m * 1000.0).astype(np.float32))
     t_mean, t_std = y_mm.mean(0), y_mm.std(0).clamp_min(1e-3)
     weight = 1.0 / t_std if loss == "std" else torch.ones(3)
+    splits = kfold_indices(x.shape[0], folds, seed) if folds >= 2 else [(np.arange(x.shape[0]), np.arange(x.shape[0]))]
+    common = {
+        "n_features": int(x.shape[2]),
+        "hidden": hidden,
+        "t_mean": t_mean,
+        "t_std": t_std,
+        "weight": weight,
+        "epochs": epochs,
+        "patience": patience,
+        "lr": lr,
+        "batch": batch,
+        "weight_decay": weight_decay,
+        "threads": threads,
+        "lr_decay": lr_decay,
+    }
+    noise = None
+    if noise_std is not None:
+        if noise_std.shape != (x.shape[0], 12):
+            raise ValueError(f"noise_std must be (n, 12) like x's rows, got {noise_std.shape}")
+        noise = torch.from_numpy((noise_std / scale[None, :]).astype(np.float32))
+    jobs = [
+        dict(
+            common,
+            x_tr=xt[tr],
+            y_tr=y_mm[tr],
+            x_va=xt[va],
+            y_va=y_mm[va],
+            seed=seed * 100 + k,
+            fold=k,
+            n_folds=len(splits),
+            noise=None if noise is None else noise[tr],
+        )
+        for k, (tr, va) in enumerate(splits)
+    ]
+    outs = _run_jobs(jobs, workers, progress)
     res: TrainResult | None = None
     best_val = math.inf
     records: list[dict[str, Any]] = []
     history: list[list[float]] = []
-    splits = kfold_indices(x.shape[0], folds, seed) if folds >= 2 else [(np.arange(x.shape[0]), np.arange(x.shape[0]))]
-    for k, (tr, va) in enumerate(splits):
-        torch.manual_seed(seed * 100 + k)
-        net: torch.nn.Module = TwoBranchCNN(x.shape[2], hidden=hidden)
-        net, val, ep, hist = _fit(
-            net,
-            xt[tr],
-            y_mm[tr],
-            xt[va],
-            y_mm[va],
-            t_mean,
-            t_std,
-            epochs=epochs,
-            patience=patience,
-            lr=lr,
-            batch=batch,
-            seed=seed * 100 + k,
-            desc=f"fold {k + 1}/{len(splits)}",
-            progress=progress,
-            weight=weight,
-        )
-        with torch.no_grad():
-            err = (net(xt[va]) * t_std + t_mean - y_mm[va]).abs().numpy()
+    for k, (state, val, ep, hist, err) in enumerate(outs):
         records.append(
             {
                 "fold": k,
@@ -277,6 +347,9 @@ def train_cnn(
         history.append(hist)
         if val < best_val:
             best_val = val
+            net = TwoBranchCNN(x.shape[2], hidden=hidden)
+            net.load_state_dict(state)
+            net.eval()
             res = TrainResult(
                 net=net,
                 input_scale=torch.from_numpy(scale.astype(np.float32)),
@@ -289,6 +362,68 @@ def train_cnn(
         raise RuntimeError("training produced no model")
     res.folds, res.history = records, history
     return res
+
+
+def _cnn_fold(
+    job: dict[str, Any], progress: bool = False
+) -> tuple[dict[str, torch.Tensor], float, int, list[float], Any]:
+    """Train one cross-validation fold (a top-level function, so that worker processes can run it)."""
+    torch.set_num_threads(int(job["threads"]))
+    torch.manual_seed(int(job["seed"]))
+    net: torch.nn.Module = TwoBranchCNN(int(job["n_features"]), hidden=int(job["hidden"]))
+    net, val, ep, hist = _fit(
+        net,
+        job["x_tr"],
+        job["y_tr"],
+        job["x_va"],
+        job["y_va"],
+        job["t_mean"],
+        job["t_std"],
+        epochs=int(job["epochs"]),
+        patience=int(job["patience"]),
+        lr=float(job["lr"]),
+        batch=int(job["batch"]),
+        seed=int(job["seed"]),
+        desc=f"fold {job['fold'] + 1}/{job['n_folds']}",
+        progress=progress,
+        weight=job["weight"],
+        weight_decay=float(job["weight_decay"]),
+        noise=job.get("noise"),
+        lr_decay=bool(job.get("lr_decay", False)),
+    )
+    with torch.no_grad():
+        err = (net(job["x_va"]) * job["t_std"] + job["t_mean"] - job["y_va"]).abs().numpy()
+    return net.state_dict(), val, ep, hist, err
+
+
+def _run_jobs(jobs: list[dict[str, Any]], workers: int, progress: bool) -> list[Any]:
+    """Run the folds in this process (``workers <= 1``) or in ``workers`` spawned processes.
+
+    Each fold is seeded and runs on ``threads`` torch threads, so the result does not depend
+    on ``workers``.
+    """
+    if workers <= 1 or len(jobs) <= 1:
+        return [_cnn_fold(j, progress) for j in jobs]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    out: list[Any] = [None] * len(jobs)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), desc=f"folds ({workers} processes)", unit="fold")
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as ex:
+        futs = {ex.submit(_cnn_fold, j): k for k, j in enumerate(jobs)}
+        from concurrent.futures import as_completed
+
+        for f in as_completed(futs):
+            out[futs[f]] = f.result()
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    return out
 
 
 def train_ref27(

@@ -15,12 +15,14 @@ Contact physics (documented in docs/contact.md; parameters in configs/contact/):
   ``n = n0 + n1 s``; unloading is elastic over a rebound depth (a fraction of the plastic
   sinkage).
 * shear: Janosi-Hanamoto ``tau = (c + sigma tan phi)(1 - exp(-j / K))`` with Bolton's
-  pressure-dependent peak friction angle; feet take the load quasi-statically (shear
-  displacement from the inverted Janosi curve, gross sliding above the strength), the
-  driving wheel integrates the shear displacement ``j(theta)`` over its contact arc.
-* loads: the stance leg inclines as the hip moves over the planted foot (horizontal push
-  ``N tan psi``), the slope adds ``N tan alpha`` along and across the motion; the driving
-  wheel propels the passive carriage against its resistance (carriage coefficient + grade).
+  pressure-dependent peak friction angle; feet take the load quasi-statically (the sole moves
+  when the load exceeds the shear mobilised so far, plastic), the driving wheel integrates the
+  shear displacement ``j(theta)`` over its contact arc.
+* testbed kinematics: the linear motion module moves the module at the commanded V (imposed,
+  every mode); the leg's position servo ties the axle / sole to its planned position through a
+  horizontal spring-damper. The wheel servo runs at ``omega = V / (r (1 - s_c))`` (s_c = 0 by
+  default: rolling speed). The feet's plan is carried at V until F_d reaches F_g, then holds
+  the foot still in the world (Algorithm 1's replanned support trajectory).
 * Algorithm 1: the planned descent runs until the measured supporting force F_d reaches
   F_g, then a PID on F_g - F_d moves the leg's vertical set-point during the support phase.
 
@@ -74,6 +76,7 @@ _SLIDE_DAMPING_N_S_M = 150.0  # leg + soil damping once the foot slides grossly 
 _FOOT_PITCH_STIFFNESS_N_RAD = 400.0  # leg compliance: foot pitch per newton of horizontal load [assumed]
 _REST_S = 0.25  # the module rests this long before the planned descent starts
 _TRUTH_DECIMATION = 2  # ground-truth traces kept at 800 Hz
+_SLIP_STEP = 1e-3  # finite-difference step of the drawbar force in the slip
 
 
 @dataclass(frozen=True)
@@ -147,6 +150,46 @@ def _bolton_phi(
     p_kpa = np.maximum(pressure_pa / 1000.0, 1.0)  # below ~1 kPa Bolton's fit is not used: cap I_R there
     ir = np.clip(dr * (q - np.log(p_kpa)) - 1.0, 0.0, 4.0)
     return phi_cv + np.radians(3.0 * ir)
+
+
+def _janosi_axis(
+    f0: NDArray[np.float64],
+    cap: NDArray[np.float64],
+    mob: NDArray[np.float64],
+    col: int,
+    k_x: float,
+    k_shear: NDArray[np.float64],
+    active: NDArray[np.bool_],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Quasi-static shear of a sole held by a spring ``k_x``, along one axis (updates ``mob``).
+
+    ``f0`` [N]: the load the leg and gravity put on the sole at its present position (positive
+    along the axis); ``cap`` [N]: the shear strength on this axis. The soil mobilises
+    Janosi-Hanamoto's ``tau(j) = cap (1 - exp(-j / K))`` over the shear displacement ``j``
+    accumulated in the load's direction (``mob[:, col]`` forward, ``mob[:, col + 1]`` backward;
+    plastic: it never decreases). When the load exceeds what is mobilised the sole moves by
+    ``delta``, the root of ``cap (1 - exp(-(j + delta) / K)) = |f0| - k_x delta`` (Newton from
+    0: the left side is concave, so the iterates rise monotonically to the root). Returns the
+    displacement [m] and the soil's reaction [N] (the sole's load once it is in equilibrium).
+    """
+    sgn = np.where(f0 >= 0.0, 1.0, -1.0)
+    j = np.where(f0 >= 0.0, mob[:, col], mob[:, col + 1])
+    fa = np.abs(f0)
+    held = cap * (1.0 - np.exp(-j / k_shear))
+    move = active & (fa > held)
+    delta = np.zeros_like(fa)
+    if np.any(move):
+        for _ in range(8):
+            e = np.exp(-(j + delta) / k_shear)
+            g_val = cap * (1.0 - e) - (fa - k_x * delta)
+            g_der = cap * e / k_shear + k_x
+            delta = np.maximum(delta - g_val / g_der, 0.0)
+        delta = np.where(move, delta, 0.0)
+    fwd = f0 >= 0.0
+    mob[:, col] += np.where(fwd, delta, 0.0)
+    mob[:, col + 1] += np.where(fwd, 0.0, delta)
+    reaction = np.where(active, sgn * (fa - k_x * delta), 0.0)
+    return sgn * delta, reaction
 
 
 def _rim_normal_load(
@@ -230,7 +273,8 @@ def _simulate_mode(
     fg = np.array([s.load_n for s in specs])
     rot = _rot(ax, ay)
     wheel = mode == "driving_wheel"
-    omega = speed / r if wheel else np.zeros(nb)
+    # the wheel servo is speed-controlled; the carriage (linear motion module) imposes V
+    omega = speed / (r * (1.0 - leg.commanded_slip)) if wheel else np.zeros(nb)
 
     # Geometry of the contact element.
     if mode == "planar_foot":
@@ -250,6 +294,35 @@ def _simulate_mode(
             return area * kbek * np.maximum(z, 0.0) ** n0
         return _rim_normal_load(z, r, bw, kbek, n0, u_nodes, w_nodes)
 
+    def wheel_soil(z_: NDArray[np.float64], slip_: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+        """Wong-Reece rolling rim at sinkage ``z_`` and slip ``slip_``: (W, thrust, resistance,
+        torque [N, N, N, N m], friction angle [rad], entry angle theta_1 [rad])."""
+        n_eff = n0 + tp["slip_sinkage_exponent"] * np.maximum(slip_, 0.0)
+        zz = np.clip(z_, 0.0, r)
+        th1 = np.arccos(1.0 - zz / r)
+        th = th1[:, None] * u_nodes[None, :]
+        thm = np.clip(tp["theta_m_a0"] + tp["theta_m_a1"] * slip_, 0.05, 0.95) * th1
+        front = th >= thm[:, None]
+        th_eq = np.where(front, th, th1[:, None] - th / np.maximum(thm[:, None], 1e-12) * (th1 - thm)[:, None])
+        depth = np.maximum(r * (np.cos(th_eq) - np.cos(th1)[:, None]), 0.0)
+        # Bekker written on the dimensionless sinkage z / b (Reece's form) so that the slip-sinkage
+        # exponent n0 + n1 s changes the pressure, not the units: sigma = k b^n0 (z / b)^n.
+        sigma = (kbek * bw**n0)[:, None] * (depth / bw) ** n_eff[:, None]
+        jth = r * ((th1[:, None] - th) - (1.0 - slip_[:, None]) * (np.sin(th1)[:, None] - np.sin(th)))
+        p_mean = np.sum(w_nodes * sigma, axis=1)
+        phi = _bolton_phi(tp["friction_angle_cv_rad"], tp["relative_density"], tp["bolton_q"], p_mean)
+        tau = (
+            np.sign(jth)
+            * (tp["cohesion_pa"][:, None] + sigma * np.tan(phi)[:, None])
+            * (1.0 - np.exp(-np.abs(jth) / tp["shear_modulus_m"][:, None]))
+        )
+        cw = r * bw * th1
+        w_load = cw * np.sum(w_nodes * (sigma * np.cos(th) + tau * np.sin(th)), axis=1)
+        thrust = cw * np.sum(w_nodes * tau * np.cos(th), axis=1)
+        resist = cw * np.sum(w_nodes * sigma * np.sin(th), axis=1)
+        torque = r * cw * np.sum(w_nodes * tau, axis=1)
+        return w_load, thrust, resist, torque, phi, th1
+
     # Timeline.
     t_touch_nominal = _REST_S + 0.1 + leg.initial_height_m / leg.descent_speed_m_s
     if wheel:
@@ -268,7 +341,11 @@ def _simulate_mode(
     f_bias = np.array([rg.uniform(-leg.force_bias_n, leg.force_bias_n, 3) for rg in rngs])
     sig_f = np.array(leg.force_noise_n)
     # The controller's own F_d samples (same sensor, its own noise draws; tared).
-    ctrl_noise = np.random.default_rng(int(seeds[0]) + 7919).normal(0.0, sig_f[2], (n_steps // ctrl_every + 2, nb))
+    # (per impact, from its own seed: an impact's outcome does not depend on its batch-mates)
+    n_ctrl = n_steps // ctrl_every + 2
+    ctrl_noise = np.stack(
+        [np.random.default_rng([int(sd), 7919]).normal(0.0, sig_f[2], n_ctrl) for sd in seeds], axis=1
+    )
 
     # State.
     z = np.full(nb, -leg.initial_height_m)  # depth of the sole / rim bottom below the surface (+ down)
@@ -283,12 +360,16 @@ def _simulate_mode(
     t_flag = np.full(nb, np.inf)
     touched = np.zeros(nb, bool)
     broken = np.zeros(nb, bool)
-    x_c = np.zeros(nb)  # foot / wheel-centre position along the terrain (motion direction)
-    v_b = speed.copy()  # carriage (wheel mode) speed
+    k_x = leg.leg_stiffness_x_n_m
+    c_x = 2.0 * leg.leg_damping_ratio * math.sqrt(k_x * m)
+    # foot / wheel-centre position along the terrain (motion direction); the leg's horizontal
+    # servo spring holds the hanging foot's own weight component at rest
+    x_c = -m * g * np.sin(ax) / k_x
+    v_x = speed.copy()  # wheel-centre velocity along the terrain (driving wheel)
+    x_ref = np.zeros(nb)  # planned (reference) foot / axle position along the terrain
     x_td = np.zeros(nb)
-    j_tot = np.zeros(nb)
-    j_u = np.zeros(nb)
-    j_y = np.zeros(nb)
+    y_c = np.zeros(nb)  # foot position across the motion (feet)
+    mob = np.zeros((nb, 4))  # Janosi shear displacement mobilised forward / backward / left / right (feet)
     fd_meas = np.zeros(nb)
     pitch_prev = np.zeros(nb)
     vx_prev = np.zeros(nb)
@@ -342,37 +423,20 @@ def _simulate_mode(
         in_soil = z > 0.0
         slip = np.zeros(nb)
         if wheel:
-            slip = np.clip(1.0 - v_b / (r * omega), -0.5, 0.95)
-            n_eff = n0 + tp["slip_sinkage_exponent"] * np.maximum(slip, 0.0)
-            zz = np.clip(z, 0.0, r)
-            th1 = np.arccos(1.0 - zz / r)
-            th = th1[:, None] * u_nodes[None, :]
-            thm = np.clip(tp["theta_m_a0"] + tp["theta_m_a1"] * slip, 0.05, 0.95) * th1
-            front = th >= thm[:, None]
-            th_eq = np.where(front, th, th1[:, None] - th / np.maximum(thm[:, None], 1e-12) * (th1 - thm)[:, None])
-            depth = np.maximum(r * (np.cos(th_eq) - np.cos(th1)[:, None]), 0.0)
-            # Bekker written on the dimensionless sinkage z / b (Reece's form) so that the slip-sinkage
-            # exponent n0 + n1 s changes the pressure, not the units: sigma = k b^n0 (z / b)^n.
-            sigma = (kbek * bw**n0)[:, None] * (depth / bw) ** n_eff[:, None]
-            jth = r * ((th1[:, None] - th) - (1.0 - slip[:, None]) * (np.sin(th1)[:, None] - np.sin(th)))
-            p_mean = np.sum(w_nodes * sigma, axis=1)
-            phi = _bolton_phi(tp["friction_angle_cv_rad"], tp["relative_density"], tp["bolton_q"], p_mean)
-            tau = (
-                np.sign(jth)
-                * (tp["cohesion_pa"][:, None] + sigma * np.tan(phi)[:, None])
-                * (1.0 - np.exp(-np.abs(jth) / tp["shear_modulus_m"][:, None]))
-            )
-            cw = r * bw * th1
-            w_load = cw * np.sum(w_nodes * (sigma * np.cos(th) + tau * np.sin(th)), axis=1)
-            thrust = cw * np.sum(w_nodes * tau * np.cos(th), axis=1)
-            resist = cw * np.sum(w_nodes * sigma * np.sin(th), axis=1)
-            torque = r * cw * np.sum(w_nodes * tau, axis=1)
+            slip = np.clip(1.0 - v_x / (r * omega), -0.5, 0.95)
+            w_load, thrust, resist, torque, phi, th1 = wheel_soil(z, slip)
             normal = np.where(in_soil, np.maximum(w_load + _CONTACT_DAMPING_N_S_M * vz, 0.0), 0.0)
             # lateral (cross-slope) load takes part of the shear strength: friction circle
             cap = tp["cohesion_pa"] * bw * r * th1 + normal * np.tan(phi)
             f_lat = normal * np.tan(ay)
             circle = np.sqrt(np.clip(1.0 - (f_lat / np.maximum(cap, 1e-9)) ** 2, 0.0, 1.0))
             dp = np.where(in_soil, thrust * circle - resist, 0.0)
+            # the drawbar force's sensitivity to the axle's speed (through the slip): the soil
+            # acts as a stiff damper on the axle, so its update below is implicit in it
+            _, thrust_b, resist_b, _, _, _ = wheel_soil(z, slip + _SLIP_STEP)
+            ddp_dv = np.where(
+                in_soil, -((thrust_b * circle - resist_b) - (thrust * circle - resist)) / _SLIP_STEP / (r * omega), 0.0
+            )
             s_lat = np.where(in_soil, np.minimum(np.abs(f_lat), cap) * np.sign(f_lat), 0.0)
             torque = np.where(in_soil, torque * circle, 0.0)
         else:
@@ -388,31 +452,35 @@ def _simulate_mode(
         touched |= first
         x_td = np.where(first, x_c, x_td)
 
-        # --- horizontal: feet take the load quasi-statically; the wheel drives the carriage.
+        # --- horizontal. The carriage moves the module at V (kinematic input); the leg's
+        # position servo ties the axle / sole to its planned position through k_x, c_x.
         if wheel:
-            f_res = normal * (leg.carriage_resistance + np.tan(ax))
-            m_body = fg / g + m
-            acc_b = np.where(touched, (dp - f_res) / m_body, 0.0)
-            v_b = np.maximum(v_b + acc_b * dt, 0.0)
-            x_c = x_c + v_b * dt
+            # the axle is planned to move with the carriage for the whole period
+            x_ref = speed * t
+            f_legx = k_x * (x_ref - x_c) + c_x * (speed - v_x)
+            # soil drawbar force + the along-slope part of the gravity-direction load + own weight
+            f_grade = normal * np.tan(ax) + m * g * np.sin(ax)
+            f_net = f_legx + dp - f_grade
+            # linearly implicit Euler in the axle speed (soil damping ddp_dv, leg c_x and k_x dt)
+            v_new = v_x + dt * f_net / (m - dt * (ddp_dv - c_x - k_x * dt))
+            a_x = np.where(touched, (v_new - v_x) / dt, 0.0)
+            v_x = np.where(touched, v_new, speed)
+            x_c = np.where(touched, x_c + v_x * dt, x_ref - m * g * np.sin(ax) / k_x)
             s_x = dp
             s_y = s_lat
-            a_x = acc_b
             pitch = (omega * t) % (2.0 * math.pi)
             gyro_y = omega
         else:
+            # Algorithm 1 for the feet: the reference is carried forward at V until F_d reaches
+            # F_g (flag); the replanned support trajectory then holds the foot still in the world
+            # (the inverse kinematics takes the carriage's V out), and the lift is vertical.
+            x_ref = np.where(flag, x_ref, speed * t)
             contact = touched & (normal > 0.0)
             if mode == "planar_foot":
                 a_c = np.full(nb, area)
             else:
                 th1f = np.arccos(1.0 - np.clip(z_plastic, 0.0, r) / r)
                 a_c = bw * 2.0 * r * np.sin(th1f)
-            hip = speed * t
-            # the joints hold the planned hip-foot geometry: inclination from the touchdown point
-            tan_psi = np.where(contact, (hip - x_td) / leg.leg_height_m, 0.0)
-            h_u = normal * (tan_psi + np.tan(ax))  # backward push on the foot
-            h_y = normal * np.tan(ay)  # toward the low side
-            h_mag = np.hypot(h_u, h_y)
             phi = _bolton_phi(
                 tp["friction_angle_cv_rad"],
                 tp["relative_density"],
@@ -420,23 +488,27 @@ def _simulate_mode(
                 normal / np.maximum(a_c, 1e-6),
             )
             tau_max = tp["cohesion_pa"] * a_c + normal * np.tan(phi)
-            ratio = h_mag / np.maximum(tau_max, 1e-9)
-            j_eq = -tp["shear_modulus_m"] * np.log1p(-np.minimum(ratio, 0.995))
-            slide = np.where(ratio > 0.995, (h_mag - 0.995 * tau_max) / _SLIDE_DAMPING_N_S_M * dt, 0.0)
-            dj = np.where(contact, np.maximum(j_eq - j_tot, 0.0) + slide, 0.0)
-            j_tot = np.where(contact, j_tot + dj, j_tot)
-            unit_u = np.where(h_mag > 0, h_u / np.maximum(h_mag, 1e-12), 0.0)
-            unit_y = np.where(h_mag > 0, h_y / np.maximum(h_mag, 1e-12), 0.0)
-            j_u = j_u + dj * unit_u
-            j_y = j_y + dj * unit_y
-            x_new = np.where(~touched, speed * t, np.where(broken, x_c, x_td - j_u))
+            # loads on the sole besides the soil: leg spring to the reference, the gravity-
+            # direction load's along/across-slope parts (downhill), the foot's own weight
+            f_ext_u = -(normal + m * g) * np.tan(ax)
+            f_ext_y = -(normal + m * g) * np.tan(ay)
+            f_u0 = k_x * (x_ref - x_c) + f_ext_u
+            f_y0 = k_x * (0.0 - y_c) + f_ext_y
+            f_mag = np.hypot(f_u0, f_y0)
+            share_u = np.where(f_mag > 0, np.abs(f_u0) / np.maximum(f_mag, 1e-12), 1.0)
+            share_y = np.where(f_mag > 0, np.abs(f_y0) / np.maximum(f_mag, 1e-12), 0.0)
+            x_new, sx_u = _janosi_axis(f_u0, tau_max * share_u, mob, 0, k_x, tp["shear_modulus_m"], contact)
+            y_new, sx_y = _janosi_axis(f_y0, tau_max * share_y, mob, 2, k_x, tp["shear_modulus_m"], contact)
+            # in the air the foot follows its reference (the spring holds its own weight)
+            x_new = np.where(contact, x_c + x_new, x_ref + f_ext_u / k_x)
+            y_c = np.where(contact, y_c + y_new, f_ext_y / k_x)
             vx = vx_prev + (x_new - x_c) / dt * (dt / 0.02) - vx_prev * (dt / 0.02)  # 20 ms low-pass
             a_x = (vx - vx_prev) / dt
             vx_prev = vx
             x_c = x_new
-            s_hold = np.minimum(h_mag, tau_max)
-            s_x = np.where(contact, s_hold * unit_u, 0.0)
-            s_y = np.where(contact, s_hold * unit_y, 0.0)
+            # the soil's shear force on the sole balances the load on it (forward positive)
+            s_x = np.where(contact, -sx_u, 0.0)
+            s_y = np.where(contact, -sx_y, 0.0)
             torque = np.zeros(nb)
             pitch = np.where(contact, s_x / _FOOT_PITCH_STIFFNESS_N_RAD, 0.0)
             gyro_y = (pitch - pitch_prev) / dt
