@@ -12,6 +12,7 @@ the rover clock).
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -35,8 +36,11 @@ class MessageError(ValueError):
 
 def _stamp(d: Mapping[str, Any], what: str) -> float:
     v = d.get("stamp_s")
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-        raise MessageError(f"{what}.stamp_s: expected a finite time >= 0 s, got {v!r}")
+    try:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise OverflowError
+    except OverflowError:  # also an int too large for a float
+        raise MessageError(f"{what}.stamp_s: expected a finite time >= 0 s, got {v!r}") from None
     return float(v)
 
 
@@ -59,7 +63,10 @@ def _vector(d: Mapping[str, Any], key: str, what: str, n: int, *, optional: bool
         raise MessageError(f"{what}.{key}: expected {n} numbers, got {v if not isinstance(v, list) else len(v)!r}")
     if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
         raise MessageError(f"{what}.{key}: expected numbers")
-    a = np.asarray(v, dtype=np.float64)
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except OverflowError:
+        raise MessageError(f"{what}.{key}: number out of range") from None
     if not np.all(np.isfinite(a)):
         raise MessageError(f"{what}.{key}: non-finite value (NaN or inf)")
     return a
@@ -71,14 +78,74 @@ def _scalar(d: Mapping[str, Any], key: str, what: str, *, optional: bool = False
         if optional:
             return None
         raise MessageError(f"{what}.{key}: missing")
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise MessageError(f"{what}.{key}: expected a finite number, got {v!r}")
+    try:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise OverflowError
+    except OverflowError:  # also an int too large for a float
+        raise MessageError(f"{what}.{key}: expected a finite number, got {v!r}") from None
     return float(v)
 
 
 def _finite(a: FloatArray | None, name: str) -> None:
     if a is not None and not np.all(np.isfinite(a)):
         raise MessageError(f"{name}: non-finite value (NaN or inf)")
+
+
+# ---------------------------------------------------------------- fast decoding
+#
+# ``from_dict`` runs on every message the daemon receives and the evaluator replays. The
+# common case (JSON floats, the same id lists message after message) is checked here in
+# one pass, without per-element Python calls; anything this fast path is not sure of goes
+# to the field-by-field validation above, which decides and words the error. Both give
+# identical objects (tests/test_messages.py holds them equal on random and bad inputs).
+
+_FMAX = sys.float_info.max
+_ABSENT = object()
+_VALID_IDS: dict[tuple[Any, ...], tuple[str, ...]] = {}  # id lists already found valid
+_FLOAT_ONLY = frozenset({float})
+
+
+def _fast_ids(v: Any) -> tuple[str, ...] | None:
+    """The id tuple if ``v`` is a list already validated once, else None."""
+    if type(v) is not list:
+        return None
+    try:
+        return _VALID_IDS.get(tuple(v))
+    except TypeError:  # unhashable elements
+        return None
+
+
+def _remember_ids(ids: tuple[str, ...]) -> None:
+    if len(_VALID_IDS) > 256:
+        _VALID_IDS.clear()
+    _VALID_IDS[ids] = ids
+
+
+def _fast_vector(v: Any, n: int) -> Any:
+    """ndarray for a list of ``n`` finite floats; ``_ABSENT`` for None; None when not sure."""
+    if v is None:
+        return _ABSENT
+    if type(v) is not list or len(v) != n or not frozenset(map(type, v)) <= _FLOAT_ONLY:
+        return None
+    if not -_FMAX <= sum(v) <= _FMAX:  # NaN or inf inside (or an overflowing sum: checked slowly)
+        return None
+    return np.array(v, dtype=np.float64)
+
+
+def _fast_scalar(v: Any) -> Any:
+    """float for a finite float; ``_ABSENT`` for None; None when not sure."""
+    if v is None:
+        return _ABSENT
+    if type(v) is not float or not -_FMAX <= v <= _FMAX:
+        return None
+    return v
+
+
+def _fast_stamp(d: dict[str, Any]) -> float | None:
+    v = d.get("stamp_s")
+    if type(v) is not float or not 0.0 <= v <= _FMAX:
+        return None
+    return v
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,6 +205,20 @@ class WheelStates:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> WheelStates:
+        """Validate and convert the dict form; :class:`MessageError` names the bad field."""
+        if cls is WheelStates and type(d) is dict:
+            msg = _fast_wheels(d)
+            if msg is not None:
+                return msg
+        msg = cls._from_dict_checked(d)
+        if type(d.get("wheel_ids")) is list:
+            _remember_ids(msg.wheel_ids)
+        if msg.motor_ids:
+            _remember_ids(msg.motor_ids)
+        return msg
+
+    @classmethod
+    def _from_dict_checked(cls, d: Mapping[str, Any]) -> WheelStates:
         if not isinstance(d, Mapping):
             raise MessageError("wheels: expected a JSON object")
         stamp = _stamp(d, "wheels")
@@ -204,6 +285,15 @@ class ImuSample:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ImuSample:
+        """Validate and convert the dict form; :class:`MessageError` names the bad field."""
+        if cls is ImuSample and type(d) is dict:
+            msg = _fast_imu(d)
+            if msg is not None:
+                return msg
+        return cls._from_dict_checked(d)
+
+    @classmethod
+    def _from_dict_checked(cls, d: Mapping[str, Any]) -> ImuSample:
         if not isinstance(d, Mapping):
             raise MessageError("imu: expected a JSON object")
         gyro = _vector(d, "gyro_rad_s", "imu", 3)
@@ -235,12 +325,77 @@ class DriveCommand:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> DriveCommand:
+        """Validate and convert the dict form; :class:`MessageError` names the bad field."""
+        if cls is DriveCommand and type(d) is dict:
+            msg = _fast_cmd(d)
+            if msg is not None:
+                return msg
+        return cls._from_dict_checked(d)
+
+    @classmethod
+    def _from_dict_checked(cls, d: Mapping[str, Any]) -> DriveCommand:
         if not isinstance(d, Mapping):
             raise MessageError("cmd: expected a JSON object")
         speed = _scalar(d, "speed_m_s", "cmd")
         turn = _scalar(d, "turn_rate_rad_s", "cmd", optional=True)
         assert speed is not None
         return cls(stamp_s=_stamp(d, "cmd"), speed_m_s=speed, turn_rate_rad_s=turn or 0.0)
+
+
+def _fast_wheels(d: dict[str, Any]) -> WheelStates | None:
+    """The fast path of :meth:`WheelStates.from_dict` (None: let the checked path decide)."""
+    stamp = _fast_stamp(d)
+    ids = _fast_ids(d.get("wheel_ids"))
+    if stamp is None or ids is None:
+        return None
+    n = len(ids)
+    motor_v = d.get("motor_ids")
+    motor_ids: tuple[str, ...] | None = () if motor_v is None else _fast_ids(motor_v)
+    if motor_ids is None:
+        return None
+    steer = _fast_vector(d.get("steer_rad"), n)
+    rate = _fast_vector(d.get("rate_rad_s"), n)
+    counts = _fast_vector(d.get("counts"), n)
+    current = _fast_vector(d.get("current_a"), len(motor_ids))
+    if steer is None or rate is None or counts is None or current is None:
+        return None
+    if rate is _ABSENT and counts is _ABSENT or current is not _ABSENT and not motor_ids:
+        return None
+    msg = object.__new__(WheelStates)
+    msg.__dict__.update(stamp_s=stamp, wheel_ids=ids, steer_rad=np.zeros(n) if steer is _ABSENT else steer,
+                        rate_rad_s=None if rate is _ABSENT else rate, counts=None if counts is _ABSENT else counts,
+                        motor_ids=motor_ids, current_a=None if current is _ABSENT else current)
+    return msg
+
+
+def _fast_imu(d: dict[str, Any]) -> ImuSample | None:
+    """The fast path of :meth:`ImuSample.from_dict` (None: let the checked path decide)."""
+    stamp = _fast_stamp(d)
+    gyro = _fast_vector(d.get("gyro_rad_s"), 3)
+    accel = _fast_vector(d.get("accel_m_s2"), 3)
+    roll = _fast_scalar(d.get("roll_rad"))
+    pitch = _fast_scalar(d.get("pitch_rad"))
+    if stamp is None or gyro is None or gyro is _ABSENT or accel is None or roll is None or pitch is None:
+        return None
+    for angle in (roll, pitch):
+        if angle is not _ABSENT and not -math.pi <= angle <= math.pi:
+            return None
+    msg = object.__new__(ImuSample)
+    msg.__dict__.update(stamp_s=stamp, gyro_rad_s=gyro, accel_m_s2=None if accel is _ABSENT else accel,
+                        roll_rad=None if roll is _ABSENT else roll, pitch_rad=None if pitch is _ABSENT else pitch)
+    return msg
+
+
+def _fast_cmd(d: dict[str, Any]) -> DriveCommand | None:
+    """The fast path of :meth:`DriveCommand.from_dict` (None: let the checked path decide)."""
+    stamp = _fast_stamp(d)
+    speed = _fast_scalar(d.get("speed_m_s"))
+    turn = _fast_scalar(d.get("turn_rate_rad_s"))
+    if stamp is None or speed is None or speed is _ABSENT or turn is None:
+        return None
+    msg = object.__new__(DriveCommand)
+    msg.__dict__.update(stamp_s=stamp, speed_m_s=speed, turn_rate_rad_s=0.0 if turn is _ABSENT else turn or 0.0)
+    return msg
 
 
 def as_float_array(values: Sequence[float] | FloatArray, name: str, n: int | None = None) -> FloatArray:

@@ -158,3 +158,17 @@ def test_bad_messages_are_counted_not_scored(sim_log, tmp_path):
     assert ev.monitor_counters["rejected"]["wheels"] == 1
     assert ev.scores["fused"].samples == run.t_s.size - 2
     assert any("rejected" in n for n in ev.notes) and any("skipped 1 bad" in n for n in ev.notes)
+
+
+def test_benchmark_baseline_and_ablations_give_the_same_scores(sim_log, capsys):
+    """The benchmark's previous-path baseline and every reverted part score exactly as shipped."""
+    from monitor.bench.evaluate import ablations, reference_evaluate
+    from monitor.evaluate.core import evaluate_log
+
+    path, _ = sim_log
+    ev = evaluate_log(path)
+    assert reference_evaluate(path)["fused"] == ev.scores["fused"].to_dict()
+    rows = ablations(path)
+    assert len(rows) >= 6 and all(same for _, _, same in rows)
+    out = capsys.readouterr().out
+    assert "same scores and errors: yes" in out and "NO" not in out

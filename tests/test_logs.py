@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import jsonschema
+import numpy as np
 import pytest
 
 from monitor.logs import SCHEMAS, TOPIC_SCHEMA, LogError, LogReader, LogWriter, ReadStats, write_log
@@ -181,3 +182,78 @@ def test_public_api_declared(name):
     assert hasattr(mod, "__all__"), name
     for n in mod.__all__:
         assert hasattr(mod, n), f"{name}.__all__ lists missing {n}"
+
+
+def _mcap_package_messages(path):
+    """(topic, log time, bytes) as the mcap package's own StreamReader reads them (CRCs checked)."""
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    chans, out = {}, []
+    with open(path, "rb") as f:
+        for rec in StreamReader(f, validate_crcs=True).records:
+            if isinstance(rec, Channel):
+                chans[rec.id] = rec.topic
+            elif isinstance(rec, Message):
+                out.append((chans[rec.channel_id], rec.log_time / 1e9, rec.data))
+    return out
+
+
+@pytest.mark.parametrize("layout", ["slipmon", "uncompressed", "lz4", "unchunked"])
+def test_reader_agrees_with_the_mcap_package(run, log_path, tmp_path, layout):
+    from mcap.writer import CompressionType, Writer
+
+    from monitor.logs.schemas import SCHEMAS, schema_for_topic
+
+    path = log_path
+    if layout != "slipmon":
+        if layout == "lz4":
+            pytest.importorskip("lz4")
+        path = tmp_path / f"{layout}.mcap"
+        with open(path, "wb") as f:
+            kw = {"compression": CompressionType.LZ4 if layout == "lz4" else CompressionType.NONE,
+                  "use_chunking": layout != "unchunked", "chunk_size": 4096}
+            w = Writer(f, **kw)
+            w.start()
+            w.add_metadata("slipmon", {"ground_truth": "simulated"})
+            cids = {}
+            for topic, stamp, d in run.messages():
+                if topic not in cids:
+                    name = schema_for_topic(topic)
+                    sid = w.register_schema(name, "jsonschema", json.dumps(SCHEMAS[name]).encode())
+                    cids[topic] = w.register_channel(topic, "json", sid)
+                ns = int(round(stamp * 1e9))
+                w.add_message(cids[topic], ns, json.dumps(d).encode(), ns)
+            w.finish()
+    want = _mcap_package_messages(path)
+    assert len(want) > 700
+    assert list(LogReader(path).raw_messages()) == want
+
+
+def _read_all(path):
+    return [(t, s, d) for t, s, d in LogReader(path).messages()]
+
+
+def test_damage_anywhere_is_an_error_or_changes_nothing(log_path, tmp_path):
+    """Cut or flip bytes at random places: a LogError, or (damage outside the data) the same messages."""
+    rng = np.random.default_rng(4)
+    data = log_path.read_bytes()
+    full = _read_all(log_path)
+    p = tmp_path / "damaged.mcap"
+    outcomes = {"error": 0, "same": 0}
+    for k in range(120):
+        damaged = bytearray(data)
+        if k % 2:
+            damaged = damaged[: int(rng.integers(0, len(data)))]
+        else:
+            i = int(rng.integers(0, len(data)))
+            damaged[i] ^= int(rng.integers(1, 256))
+        p.write_bytes(bytes(damaged))
+        try:
+            got = _read_all(p)
+        except LogError:
+            outcomes["error"] += 1
+            continue
+        assert got == full, f"damage {k} changed the messages silently"
+        outcomes["same"] += 1
+    assert outcomes["error"] > 60

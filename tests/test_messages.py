@@ -1,8 +1,12 @@
+import json
 import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+import monitor.messages as ms
 from monitor.messages import DriveCommand, ImuSample, MessageError, WheelStates
 
 
@@ -46,3 +50,129 @@ def test_imu_and_command():
     assert c.turn_rate_rad_s == 0.0
     with pytest.raises(MessageError, match="speed_m_s"):
         DriveCommand(stamp_s=1.0, speed_m_s=math.inf)
+
+
+# ---------------------------------------------------------------- fast path == checked path
+
+_ELEMENT = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.0, -0.0, 1e308, -1e308, math.pi, -math.pi, 4.0]),
+    st.integers(-3, 3),
+    st.just(10**400),
+    st.booleans(),
+    st.just("1.0"),
+    st.none(),
+)
+
+
+_MISSING = object()
+_JUNK_IDS = [["fl", "fl", "rl"], [], ["fl", 3, "rl"], ["fl", "", "rl"], [["fl"], "fr", "rl"], None, "fl", _MISSING]
+
+
+def _junk_vector(n):
+    return st.one_of(
+        st.just([1e308] * n),  # valid, but its sum overflows
+        st.lists(st.floats(-1e3, 1e3), min_size=n + 1, max_size=n + 1),
+        st.lists(_ELEMENT, min_size=n, max_size=n),
+        st.lists(st.one_of(st.floats(-1e3, 1e3), st.integers(-5, 5)), min_size=n, max_size=n),  # ints are fine
+        _ELEMENT,
+        st.just(_MISSING),
+    )
+
+
+_VEC3 = st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3)
+_SCALAR = st.one_of(st.floats(-4, 4), _ELEMENT, st.just(_MISSING))
+_VALID = {
+    WheelStates: {"stamp_s": st.floats(0, 1e6), "wheel_ids": st.just(["fl", "fr", "rl"]), "steer_rad": _VEC3,
+                  "rate_rad_s": _VEC3, "counts": _VEC3, "motor_ids": st.just(["m1", "m2", "m3"]),
+                  "current_a": _VEC3},
+    ImuSample: {"stamp_s": st.floats(0, 1e6), "gyro_rad_s": _VEC3, "accel_m_s2": _VEC3,
+                "roll_rad": st.floats(-3, 3), "pitch_rad": st.floats(-3, 3)},
+    DriveCommand: {"stamp_s": st.floats(0, 1e6), "speed_m_s": st.floats(-1, 1), "turn_rate_rad_s": st.floats(-1, 1)},
+}
+
+
+def _junk(key):
+    if key.endswith("_ids"):
+        return st.sampled_from(_JUNK_IDS)
+    if key in ("stamp_s", "roll_rad", "pitch_rad", "speed_m_s", "turn_rate_rad_s"):
+        return st.one_of(_ELEMENT, st.just(_MISSING), st.integers(-3, 10**3))
+    return _junk_vector(3)
+
+
+@st.composite
+def _payloads(draw, cls):
+    """A valid payload with 0 to 3 fields dropped or replaced by something odd."""
+    fields = _VALID[cls]
+    d = {k: draw(v) for k, v in fields.items()}
+    for k in draw(st.lists(st.sampled_from(sorted(fields)), max_size=3, unique=True)):
+        d[k] = draw(_junk(k))
+    return {k: v for k, v in d.items() if v is not _MISSING}
+
+
+def _same(a, b):
+    """Identical objects: same fields, same types, arrays bit for bit (signs of zeros too)."""
+    assert type(a) is type(b)
+    for k, va in vars(a).items():
+        vb = vars(b)[k]
+        assert type(va) is type(vb), k
+        if isinstance(va, np.ndarray):
+            assert va.dtype == vb.dtype and va.shape == vb.shape and va.tobytes() == vb.tobytes(), k
+        else:
+            assert va == vb, k
+            if isinstance(va, float):
+                assert math.copysign(1.0, va) == math.copysign(1.0, vb), k
+
+
+def _agree(cls, d):
+    """from_dict (fast path first) gives what the field-by-field checks give: the object or the error."""
+    try:
+        want = cls._from_dict_checked(d)
+    except MessageError as e:
+        with pytest.raises(MessageError) as got:
+            cls.from_dict(d)
+        assert str(got.value) == str(e)
+        return False
+    _same(cls.from_dict(d), want)
+    _same(cls.from_dict(d), want)  # again, now with the id lists known valid
+    return True
+
+
+@pytest.mark.parametrize("cls", [WheelStates, ImuSample, DriveCommand])
+def test_fast_path_equals_checked_path(cls):
+    outcomes = []
+
+    @settings(max_examples=300, deadline=None, database=None)
+    @given(_payloads(cls))
+    def check(d):
+        outcomes.append(_agree(cls, d))
+
+    check()
+    assert any(outcomes) and not all(outcomes)  # both valid and rejected payloads were tried
+
+
+def test_simulated_messages_take_the_fast_path_and_equal_the_checked_path():
+    from monitor.sim.scenario import scenario_from_dict
+    from monitor.sim.world import simulate
+
+    run = simulate(scenario_from_dict({"name": "t", "rover": "fluffy", "soil": "cmu_sandbox", "seed": 2,
+                                       "duration_s": 1.0, "drive": {"speed_m_s": 0.06}}))
+    fast = {"rover/wheels": ms._fast_wheels, "rover/imu": ms._fast_imu, "rover/cmd": ms._fast_cmd}
+    cls = {"rover/wheels": WheelStates, "rover/imu": ImuSample, "rover/cmd": DriveCommand}
+    seen = set()
+    for topic, _, d in run.messages():
+        if topic in cls:
+            d = json.loads(json.dumps(d))
+            _agree(cls[topic], d)
+            assert fast[topic](d) is not None, topic  # the common case is the fast one
+            seen.add(topic)
+    assert seen == set(cls)
+
+
+def test_huge_integers_are_a_message_error_not_an_overflow():
+    with pytest.raises(MessageError, match="rate_rad_s"):
+        WheelStates.from_dict({"stamp_s": 1.0, "wheel_ids": ["a"], "rate_rad_s": [10**400]})
+    with pytest.raises(MessageError, match="stamp_s"):
+        DriveCommand.from_dict({"stamp_s": 10**400, "speed_m_s": 0.0})
+    with pytest.raises(MessageError, match="speed_m_s"):
+        DriveCommand.from_dict({"stamp_s": 1.0, "speed_m_s": 10**400})

@@ -169,3 +169,121 @@ def test_status_to_dict_is_json(fluffy, dry_sand):
     m.update_wheels(wheels(fluffy, 1.0))
     d = json.loads(json.dumps(m.evaluate(1.0).to_dict()))
     assert d["state"] == "UNKNOWN" and d["indicators"]["gyro"]["level"] == "STALE"
+
+
+def _mixed_messages(rover, soil):
+    """A drive with slipping, gaps, IMUs without attitude, encoder counts, foreign ids and reordering."""
+    drive = SimpleDrive(duration_s=40.0, seed=5, flat_length_m=0.5, slope_rad=math.radians(17.0))
+    cpr = np.array([w.encoder_counts_per_rev for w in rover.wheels])
+    msgs, prev = [], None
+    for k, s in enumerate(simulate_simple_drive(rover, soil, drive)):
+        w = s.wheels
+        assert w.counts is not None  # the simple drive publishes encoder counts (the rate filter runs)
+        if 600 <= k < 900:  # rates instead of counts for a while
+            rate = (w.counts - prev.counts) * 2 * math.pi / cpr / (w.stamp_s - prev.stamp_s)
+            w = WheelStates(stamp_s=w.stamp_s, wheel_ids=w.wheel_ids, steer_rad=w.steer_rad, rate_rad_s=rate,
+                            motor_ids=w.motor_ids, current_a=w.current_a)
+        prev = s.wheels
+        imus = list(s.imu)
+        if 300 <= k < 350:
+            imus = []  # IMU gap: gyro stale
+        elif 400 <= k < 450:
+            imus = [ImuSample(stamp_s=i.stamp_s, gyro_rad_s=i.gyro_rad_s, accel_m_s2=i.accel_m_s2) for i in imus]
+        elif 450 <= k < 480:
+            imus = [ImuSample(stamp_s=i.stamp_s, gyro_rad_s=i.gyro_rad_s) for i in imus]  # no attitude: CI warns
+        if 1000 <= k < 1010:
+            continue  # wheel gap: everything stale
+        msgs += [*imus, *([s.cmd] if s.cmd else []), w]
+        if k == 1200:
+            msgs.append(WheelStates(stamp_s=w.stamp_s + 0.001, wheel_ids=tuple("abcdef"), steer_rad=np.zeros(6),
+                                    rate_rad_s=np.ones(6)))  # foreign ids: rejected
+        if k == 1300:
+            msgs.append(WheelStates(stamp_s=w.stamp_s - 1.0, wheel_ids=w.wheel_ids, steer_rad=w.steer_rad,
+                                    counts=w.counts))  # out of order
+    return msgs
+
+
+def _column(statuses, get):
+    return np.array([math.nan if (v := get(s)) is None else float(v) for s in statuses])
+
+
+def test_replay_columns_equal_replay_objects(fluffy, dry_sand):
+    msgs = _mixed_messages(fluffy, dry_sand)
+    objects = AwsMonitor(fluffy, dry_sand)
+    want = objects.replay(msgs)
+    columns = AwsMonitor(fluffy, dry_sand)
+    got = columns.replay_columns(msgs[:1500])
+    got = type(got).concatenate([got, columns.replay_columns(msgs[1500:])])  # state carries across calls
+    assert got.t_s.tolist() == [s.stamp_s for s in want]
+    eq = np.testing.assert_array_equal  # NaN == NaN here; values bit for bit
+    eq(got.flags["fused"], _column(want, lambda s: s.flag))
+    eq(got.confidence["fused"], _column(want, lambda s: s.confidence))
+    eq(got.smoothed_confidence, _column(want, lambda s: s.smoothed_confidence))
+    for name in ("encoder", "gyro", "current"):
+        eq(got.flags[name], _column(want, lambda s, n=name: s.indicators[n].flag))
+        eq(got.confidence[name], _column(want, lambda s, n=name: s.indicators[n].confidence))
+        eq(got.levels[name], [int(s.indicators[name].level) for s in want])
+    assert columns.counters.to_dict() == objects.counters.to_dict()
+    assert columns.counters.rejected["wheels"] == 1 and columns.counters.out_of_order["wheels"] == 1
+    assert columns.last_status.to_dict() == objects.last_status.to_dict()
+    # every kind of instant was exercised
+    lv = {name: set(got.levels[name].tolist()) for name in got.levels}
+    assert {int(Level.OK), int(Level.STALE)} <= lv["gyro"] and int(Level.WARN) in lv["current"]
+    assert {0.0, 1.0} <= set(got.flags["fused"].tolist()) and np.isnan(got.flags["fused"]).any()
+
+
+def test_replay_columns_values_equal_status_values(fluffy, dry_sand):
+    msgs = _mixed_messages(fluffy, dry_sand)[:2000]
+    want = AwsMonitor(fluffy, dry_sand).replay(msgs)
+    got = AwsMonitor(fluffy, dry_sand).replay_columns(msgs, values=True)
+    for name in ("encoder", "gyro", "current"):
+        keys = {k for s in want for k in s.indicators[name].values}
+        assert keys and set(got.values[name]) == keys
+        for key in keys:
+            np.testing.assert_array_equal(got.values[name][key],
+                                          _column(want, lambda s, n=name, k=key: s.indicators[n].values.get(k)))
+    only = AwsMonitor(fluffy, dry_sand).replay_columns(msgs, values=("v_ref",))
+    assert set(only.values["encoder"]) == {"v_ref_m_s"} and only.values["current"] == {}
+    assert AwsMonitor(fluffy, dry_sand).replay_columns(msgs).values == {"encoder": {}, "gyro": {}, "current": {}}
+
+
+def test_replay_columns_fall_back_to_status_objects_when_a_spot_check_fails(fluffy, dry_sand, monkeypatch):
+    msgs = _mixed_messages(fluffy, dry_sand)[:2500]
+    fast = AwsMonitor(fluffy, dry_sand).replay_columns(msgs, values=True)
+    monkeypatch.setattr(AwsMonitor, "_columns_agree", lambda self, batch, n: False)
+    slow = AwsMonitor(fluffy, dry_sand).replay_columns(msgs, values=True)
+    for a, b in ((fast.flags, slow.flags), (fast.confidence, slow.confidence), (fast.levels, slow.levels)):
+        assert set(a) == set(b)
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k])
+    np.testing.assert_array_equal(fast.smoothed_confidence, slow.smoothed_confidence)
+    for name in fast.values:
+        assert set(fast.values[name]) == set(slow.values[name])
+        for key in fast.values[name]:
+            np.testing.assert_array_equal(fast.values[name][key], slow.values[name][key])
+
+
+def test_estimate_columns_come_from_the_batch_and_equal_the_status_values(fluffy, dry_sand, monkeypatch):
+    import monitor.indicators.monitor as monitor_mod
+
+    prefixes = ("slip_", "sinkage_")
+    msgs = _mixed_messages(fluffy, dry_sand)[:3000]
+    want = AwsMonitor(fluffy, dry_sand).replay(msgs)
+    keys = {k for s in want for ind in s.indicators.values() for k in ind.values if k.startswith(prefixes)}
+    assert keys, "the current indicator publishes per-wheel slip and sinkage estimates"
+    slow_rows = []
+    original = monitor_mod._value_columns
+
+    def counted(status, level, n, values):
+        out = original(status, level, n, values)
+        slow_rows.extend([n] if out else [])
+        return out
+
+    monkeypatch.setattr(monitor_mod, "_value_columns", counted)
+    got = AwsMonitor(fluffy, dry_sand).replay_columns(msgs, values=prefixes)
+    found = {k for v in got.values.values() for k in v}
+    assert found == keys
+    assert not slow_rows  # every estimate column came from the indicators' batch forms
+    for name, cols in got.values.items():
+        for key, col in cols.items():
+            np.testing.assert_array_equal(col, _column(want, lambda s, n=name, k=key: s.indicators[n].values.get(k)))

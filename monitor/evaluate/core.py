@@ -1,14 +1,16 @@
 """Replay a log through the daemon's own :class:`~monitor.indicators.AwsMonitor` and score it.
 
 The log's messages are decoded with the same ``from_dict`` the daemon uses, fed in file
-order to one ``AwsMonitor`` (its ``replay`` method, which is ``update_*`` + ``evaluate`` after
-every wheel-state message, batched), and the per-instant verdicts are scored against the
-``truth/`` channels with :mod:`monitor.evaluate.scoring`.
+order to one ``AwsMonitor`` (its ``replay_columns`` method: ``update_*`` + ``evaluate`` after
+every wheel-state message, batched, the verdicts as arrays rather than one status object per
+instant; tests hold it equal to ``replay`` and to the live daemon), and the per-instant
+verdicts are scored against the ``truth/`` channels with :mod:`monitor.evaluate.scoring`.
 """
 
 from __future__ import annotations
 
-import math
+import contextlib
+import gc
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +31,7 @@ from monitor.evaluate.scoring import (
 )
 from monitor.logs.io import LogError, LogReader, ReadStats, decode_payload
 from monitor.messages import DriveCommand, ImuSample, MessageError, WheelStates
+from monitor.status import Level
 
 __all__ = [
     "INDICATORS",
@@ -123,30 +126,42 @@ class Evaluation:
         }
 
 
+_WHEELS, _IMU, _CMD, _TRUTH, _LAZY, _OTHER = range(6)
+
+
+def _topic_kind(topic: str) -> int:
+    if topic in LAZY_TRUTH:
+        return _LAZY
+    if topic.startswith("truth/"):
+        return _TRUTH
+    return {"wheels": _WHEELS, "imu": _IMU, "cmd": _CMD}.get(topic.rsplit("/", 1)[-1], _OTHER)
+
+
 def _decoded(
     reader: LogReader, stats: ReadStats, truth: dict[str, list[Any]], progress: Callable[[int], None] | None
 ) -> Iterator[WheelStates | ImuSample | DriveCommand]:
     """Sensor messages as the daemon's types; truth rows collected on the side; bad ones counted."""
     wheels_from, imu_from, cmd_from = WheelStates.from_dict, ImuSample.from_dict, DriveCommand.from_dict
+    kinds: dict[str, int] = {}
     n = 0
     for topic, stamp, d in reader.messages(stats=stats, lazy_topics=LAZY_TRUTH):
         n += 1
         if progress is not None and n % 5000 == 0:
             progress(5000)
+        kind = kinds.get(topic)
+        if kind is None:
+            kind = kinds[topic] = _topic_kind(topic)
         try:
-            if topic in LAZY_TRUTH:
-                truth["raw:" + topic].append((stamp, d))
-                continue
-            if topic.startswith("truth/"):
-                _collect_truth(topic, stamp, d, truth)
-                continue
-            kind = topic.rsplit("/", 1)[-1]
-            if kind == "wheels":
+            if kind == _WHEELS:
                 yield wheels_from(d)
-            elif kind == "imu":
+            elif kind == _IMU:
                 yield imu_from(d)
-            elif kind == "cmd":
+            elif kind == _CMD:
                 yield cmd_from(d)
+            elif kind == _LAZY:
+                truth["raw:" + topic].append((stamp, d))
+            elif kind == _TRUTH:
+                _collect_truth(topic, stamp, d, truth)
         except (MessageError, ValueError, TypeError, KeyError) as e:
             stats.skip(topic, f"t={stamp:.3f} s: {e}")
 
@@ -176,7 +191,7 @@ def replay_log(
     progress: Callable[[int], None] | None = None,
 ) -> tuple[ReplayResult, dict[str, list[Any]], ReadStats, dict[str, Any]]:
     """Run every sensor message of the log through one :class:`AwsMonitor`."""
-    from monitor.indicators import AwsMonitor
+    from monitor.indicators.monitor import AwsMonitor, ReplayColumns
 
     mon = AwsMonitor(rover, soil)
     stats = ReadStats()
@@ -187,59 +202,28 @@ def replay_log(
         "raw:truth/pose": [],
         "raw:truth/wheels": [],
     }
-    ts: list[float] = []
-    fl: dict[str, list[float]] = {k: [] for k in FLAG_NAMES}
-    cf: dict[str, list[float]] = {k: [] for k in FLAG_NAMES}
-    smooth: list[float] = []
-    levels: dict[str, dict[str, int]] = {k: {} for k in INDICATORS}
-    values: dict[str, dict[str, list[float]]] = {k: {} for k in INDICATORS}
-    nan = math.nan
-
-    def consume(batch: list[Any]) -> None:
-        for st in mon.replay(batch, on_error="count"):
-            k = len(ts)
-            ts.append(st.stamp_s)
-            fl["fused"].append(nan if st.flag is None else float(st.flag))
-            cf["fused"].append(nan if st.confidence is None else st.confidence)
-            smooth.append(nan if st.smoothed_confidence is None else st.smoothed_confidence)
-            for name in INDICATORS:
-                ind = st.indicators.get(name)
-                if ind is None:
-                    fl[name].append(nan)
-                    cf[name].append(nan)
-                    continue
-                fl[name].append(nan if ind.flag is None else float(ind.flag))
-                cf[name].append(nan if ind.confidence is None else ind.confidence)
-                lv = levels[name]
-                lv[ind.level.name] = lv.get(ind.level.name, 0) + 1
-                vals = values[name]
-                if keep_values or (ind.values and any(key.startswith(ESTIMATE_PREFIXES) for key in ind.values)):
-                    for key, v in ind.values.items():
-                        if not keep_values and not key.startswith(ESTIMATE_PREFIXES):
-                            continue
-                        col = vals.get(key)
-                        if col is None:
-                            col = vals[key] = [nan] * k
-                        col.append(v)
-                for col in vals.values():
-                    if len(col) < k + 1:
-                        col.append(nan)
-
+    want_values: bool | tuple[str, ...] = True if keep_values else ESTIMATE_PREFIXES
+    parts: list[ReplayColumns] = []
     batch: list[Any] = []
     for msg in _decoded(reader, stats, truth, progress):
         batch.append(msg)
         if len(batch) >= _CHUNK:
-            consume(batch)
+            parts.append(mon.replay_columns(batch, on_error="count", values=want_values))
             batch = []
     if batch:
-        consume(batch)
+        parts.append(mon.replay_columns(batch, on_error="count", values=want_values))
+    cols = ReplayColumns.concatenate(parts)
+    levels: dict[str, dict[str, int]] = {}
+    for name in INDICATORS:
+        counts = np.bincount(cols.levels[name].astype(np.intp), minlength=len(Level))
+        levels[name] = {Level(v).name: int(c) for v, c in enumerate(counts) if c}
     res = ReplayResult(
-        t_s=np.asarray(ts, dtype=np.float64),
-        flags={k: np.asarray(v, dtype=np.float64) for k, v in fl.items()},
-        confidence={k: np.asarray(v, dtype=np.float64) for k, v in cf.items()},
-        smoothed_confidence=np.asarray(smooth, dtype=np.float64),
+        t_s=cols.t_s,
+        flags=cols.flags,
+        confidence=cols.confidence,
+        smoothed_confidence=cols.smoothed_confidence,
         levels=levels,
-        values={n: {k: np.asarray(v, dtype=np.float64) for k, v in d.items()} for n, d in values.items()},
+        values={name: dict(cols.values.get(name, {})) for name in INDICATORS},
     )
     return res, truth, stats, mon.counters.to_dict()
 
@@ -295,6 +279,23 @@ def _estimates(res: ReplayResult, truth: TruthSeries, rover: RoverConfig, max_ag
     return out
 
 
+@contextlib.contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Pause Python's cyclic garbage collector around a replay.
+
+    A replay allocates millions of short-lived, acyclic objects (decoded messages, snapshots);
+    the collector's scans of the growing heap cost ~10 % of a one-hour evaluation and free
+    nothing (reference counting frees these objects). Restored on exit, even on errors.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def evaluate_log(
     path: str | Path,
     rover: RoverConfig | None = None,
@@ -316,7 +317,8 @@ def evaluate_log(
         bar = tqdm(total=None, unit="msg", unit_scale=True, desc=path.name, leave=False)
         cb = bar.update
     try:
-        res, truth_rows, stats, counters = replay_log(reader, rover, soil, keep_values=keep_values, progress=cb)
+        with _gc_paused():
+            res, truth_rows, stats, counters = replay_log(reader, rover, soil, keep_values=keep_values, progress=cb)
     finally:
         if bar is not None:
             bar.close()

@@ -15,13 +15,16 @@ decides which inputs are fresh, runs the indicators and fuses their flags:
 
 Nothing here reads a clock: ``evaluate(now_s)`` takes the time. ``replay()`` runs
 a whole message sequence with the fuzzy systems evaluated in one batch, and gives
-exactly what the same sequence through ``update_*`` / ``evaluate`` gives.
+exactly what the same sequence through ``update_*`` / ``evaluate`` gives;
+``replay_columns()`` gives the same verdicts as arrays (the evaluator's form: no
+status object per instant), bit for bit.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,13 +33,13 @@ import numpy.typing as npt
 
 from monitor.config import RoverConfig, SoilConfig
 from monitor.indicators.current import CurrentIndicator
-from monitor.indicators.encoder import EncoderIndicator
+from monitor.indicators.encoder import FLAG_THRESHOLD, EncoderIndicator
 from monitor.indicators.filters import ConfidenceSmoother, WheelRateFilter
 from monitor.indicators.gyro import GyroIndicator
 from monitor.messages import DriveCommand, ImuSample, MessageError, WheelStates
 from monitor.status import IndicatorStatus, Level, worst_level
 
-__all__ = ["AwsMonitor", "AwsStatus", "STATES", "STALE_FACTOR"]
+__all__ = ["AwsMonitor", "AwsStatus", "ReplayColumns", "STATES", "STALE_FACTOR"]
 
 FloatArray = npt.NDArray[np.float64]
 STATES = ("SLIPPING", "GRIPPING", "UNKNOWN")
@@ -92,6 +95,19 @@ class _Snapshot:
     currents: FloatArray | None = None    # (n_motors,) in rover motor order
     currents_reason: str = ""
     cmd_speed: float = math.nan
+
+
+@dataclass
+class _IndicatorBatch:
+    """One indicator over a batch of snapshots: columns, and the full status of any row."""
+
+    level: npt.NDArray[np.int8]                  # (B,) Level values
+    confidence: FloatArray                       # (B,) NaN unless usable
+    flag: FloatArray                             # (B,) 1.0 raised, 0.0 lowered, NaN unless usable
+    status: Callable[[int], IndicatorStatus]     # row i -> what the live path publishes
+    # the status values that are per-wheel estimates (slip_<wheel>, sinkage_<wheel>_m) as (B,)
+    # columns, computed for the whole batch at once; None if the indicator publishes none
+    estimates: Callable[[], dict[str, FloatArray]] | None = None
 
 
 @dataclass
@@ -155,9 +171,10 @@ class AwsMonitor:
             return False
         return True
 
-    def _permutation(self, ids: tuple[str, ...], expected: tuple[str, ...], what: str) -> npt.NDArray[np.intp]:
+    def _permutation(self, ids: tuple[str, ...], expected: tuple[str, ...], what: str) -> npt.NDArray[np.intp] | None:
+        """Index array putting ``ids`` in the rover's order; None when they already are."""
         if ids == expected:
-            return np.arange(len(ids))
+            return None
         unknown = [i for i in ids if i not in expected]
         if unknown:
             raise MessageError(f"wheels.{what}: unknown id(s) {', '.join(unknown)}; rover "
@@ -171,26 +188,28 @@ class AwsMonitor:
         """Take one wheel-state sample. Returns False (and counts) if it is older than the last one.
 
         Raises :class:`~monitor.messages.MessageError` (counted as rejected) when its
-        wheel or motor ids do not match the rover config.
+        wheel or motor ids do not match the rover config. A message already in the rover's
+        wheel order is kept as it is, not copied (messages are not modified once sent).
         """
         try:
             perm = self._permutation(msg.wheel_ids, self._wheel_order, "wheel_ids")
             currents = None
             if msg.current_a is not None:
                 mperm = self._permutation(msg.motor_ids, self._motor_order, "motor_ids")
-                currents = msg.current_a[mperm]
+                currents = msg.current_a if mperm is None else msg.current_a[mperm]
         except MessageError:
             self.counters.rejected["wheels"] += 1
             raise
         if not self._check_order("wheels", msg.stamp_s, self._wheels.stamp_s if self._wheels else None):
             return False
-        steer = msg.steer_rad[perm]
+        steer = msg.steer_rad if perm is None else msg.steer_rad[perm]
         if msg.rate_rad_s is not None:
-            rates = msg.rate_rad_s[perm]
+            rates = msg.rate_rad_s if perm is None else msg.rate_rad_s[perm]
             self._rates_from_counts = False
         else:
             assert msg.counts is not None  # WheelStates guarantees one of them
-            self._rate_filter.update(msg.stamp_s, msg.counts[perm] * self._counts_to_rad)
+            counts = msg.counts if perm is None else msg.counts[perm]
+            self._rate_filter.update(msg.stamp_s, counts * self._counts_to_rad)
             rates = self._rate_filter.rate_rad_s
             self._rates_from_counts = True
         self._wheels = msg
@@ -263,74 +282,134 @@ class AwsMonitor:
             snap.cmd_speed = self._cmd.speed_m_s
         return snap
 
-    def _indicator_statuses(self, snaps: list[_Snapshot]) -> list[dict[str, IndicatorStatus]]:
+    def _indicator_batch(self, snaps: list[_Snapshot]) -> dict[str, _IndicatorBatch]:
         """All three indicators for a batch of snapshots, the fuzzy systems run once per batch."""
-        out: list[dict[str, IndicatorStatus]] = [{} for _ in snaps]
         cmd = np.array([s.cmd_speed for s in snaps])
         n_w = len(self.rover.wheels)
+        B = len(snaps)
+        stamps = [s.stamp_s for s in snaps]
+        out: dict[str, _IndicatorBatch] = {}
+
+        def not_applicable(name: str, reason: str) -> _IndicatorBatch:
+            return _IndicatorBatch(np.full(B, int(Level.NOT_APPLICABLE), dtype=np.int8), np.full(B, math.nan),
+                                   np.full(B, math.nan),
+                                   lambda i: IndicatorStatus.unusable(name, Level.NOT_APPLICABLE, reason, stamps[i]))
+
+        def rows_of(mask: list[bool]) -> tuple[list[int], npt.NDArray[np.intp]]:
+            rows = [i for i, m in enumerate(mask) if m]
+            pos = np.full(B, -1, dtype=np.intp)
+            pos[rows] = np.arange(len(rows))
+            return rows, pos
 
         # Encoder indicator
         ei = self.encoder
-        rows = [i for i, s in enumerate(snaps) if s.rates is not None]
         if not ei.applicable:
-            for o, s in zip(out, snaps, strict=True):
-                o["encoder"] = IndicatorStatus.unusable("encoder", Level.NOT_APPLICABLE, ei.not_applicable_reason,
-                                                        s.stamp_s)
+            out["encoder"] = not_applicable("encoder", ei.not_applicable_reason)
         else:
+            rows, pos = rows_of([s.rates is not None for s in snaps])
+            level = np.array([int(s.rates_level) for s in snaps], dtype=np.int8)
+            conf_b, flag_b = np.full(B, math.nan), np.full(B, math.nan)
+            e_out: Any = None
             if rows:
                 rates = np.stack([snaps[i].rates for i in rows]).reshape(len(rows), n_w)  # type: ignore[misc]
                 steer = np.stack([snaps[i].steer for i in rows]).reshape(len(rows), n_w)  # type: ignore[misc]
-                conf, side, diffs = ei.confidences(rates, steer, cmd[rows])
-                for j, i in enumerate(rows):
-                    out[i]["encoder"] = ei.status_from(j, conf, side, diffs, snaps[i].stamp_s)
-            for i, s in enumerate(snaps):
-                if "encoder" not in out[i]:
-                    out[i]["encoder"] = IndicatorStatus.unusable("encoder", s.rates_level, s.rates_reason, s.stamp_s)
+                e_out = ei.confidences(rates, steer, cmd[rows])
+                level[rows] = int(Level.OK)
+                conf_b[rows] = e_out[0]
+                flag_b[rows] = np.all(e_out[1] > FLAG_THRESHOLD, axis=-1)
+
+            def encoder_status(i: int, pos: Any = pos, e_out: Any = e_out) -> IndicatorStatus:
+                j, s = int(pos[i]), snaps[i]
+                if j < 0:
+                    return IndicatorStatus.unusable("encoder", s.rates_level, s.rates_reason, s.stamp_s)
+                conf, side, diffs = e_out
+                return ei.status_from(j, conf, side, diffs, s.stamp_s)
+
+            out["encoder"] = _IndicatorBatch(level, conf_b, flag_b, encoder_status)
 
         # Gyro indicator
         gi = self.gyro
         if not gi.applicable:
-            for o, s in zip(out, snaps, strict=True):
-                o["gyro"] = IndicatorStatus.unusable("gyro", Level.NOT_APPLICABLE, gi.not_applicable_reason, s.stamp_s)
+            out["gyro"] = not_applicable("gyro", gi.not_applicable_reason)
         else:
-            rows = [i for i, s in enumerate(snaps) if s.rates is not None and s.yaw is not None]
+            rows, pos = rows_of([s.rates is not None and s.yaw is not None for s in snaps])
+            level = np.array([int(Level.STALE if s.rates is not None else s.rates_level) for s in snaps],
+                             dtype=np.int8)
+            conf_b, flag_b = np.full(B, math.nan), np.full(B, math.nan)
+            g_out: Any = None
             if rows:
                 rates = np.stack([snaps[i].rates for i in rows]).reshape(len(rows), n_w)  # type: ignore[misc]
                 steer = np.stack([snaps[i].steer for i in rows]).reshape(len(rows), n_w)  # type: ignore[misc]
                 yaw = np.array([snaps[i].yaw for i in rows], dtype=np.float64)
                 conf, w_enc, v_ref = gi.confidences(rates, steer, yaw, cmd[rows])
-                for j, i in enumerate(rows):
-                    out[i]["gyro"] = gi.status_from(j, conf, w_enc, v_ref, yaw, snaps[i].stamp_s)
-            for i, s in enumerate(snaps):
-                if "gyro" not in out[i]:
+                g_out = (conf, w_enc, v_ref, yaw)
+                level[rows] = int(Level.OK)
+                conf_b[rows] = conf
+                flag_b[rows] = conf > FLAG_THRESHOLD
+
+            def gyro_status(i: int, pos: Any = pos, g_out: Any = g_out) -> IndicatorStatus:
+                j, s = int(pos[i]), snaps[i]
+                if j < 0:
                     reason = s.rates_reason if s.rates is None else s.gyro_reason
-                    out[i]["gyro"] = IndicatorStatus.unusable("gyro", Level.STALE if s.rates is not None
-                                                              else s.rates_level, reason, s.stamp_s)
+                    return IndicatorStatus.unusable("gyro", Level.STALE if s.rates is not None else s.rates_level,
+                                                    reason, s.stamp_s)
+                conf, w_enc, v_ref, yaw = g_out
+                return gi.status_from(j, conf, w_enc, v_ref, yaw, s.stamp_s)
+
+            out["gyro"] = _IndicatorBatch(level, conf_b, flag_b, gyro_status)
 
         # Current indicator
         ci = self.current
         if not ci.applicable:
-            for o, s in zip(out, snaps, strict=True):
-                o["current"] = IndicatorStatus.unusable("current", Level.NOT_APPLICABLE, ci.not_applicable_reason,
-                                                        s.stamp_s)
+            out["current"] = not_applicable("current", ci.not_applicable_reason)
         else:
-            rows = [i for i, s in enumerate(snaps) if s.currents is not None]
+            rows, pos = rows_of([s.currents is not None for s in snaps])
+            level = np.full(B, int(Level.STALE), dtype=np.int8)
+            conf_b, flag_b = np.full(B, math.nan), np.full(B, math.nan)
+            c_out: Any = None
+            c_in: Any = None
             if rows:
                 cur = np.stack([snaps[i].currents for i in rows]).reshape(len(rows), -1)  # type: ignore[misc]
                 pitch = np.array([snaps[i].pitch if snaps[i].pitch is not None else 0.0 for i in rows])
                 roll = np.array([snaps[i].roll for i in rows])
                 imax = ci.max_traction_current_a(pitch, roll).reshape(len(rows), -1)
                 conf, flag, u = ci.confidences(cur, pitch, imax)
-                for j, i in enumerate(rows):
-                    s = snaps[i]
-                    level, reason = Level.OK, ""
-                    if s.pitch is None:
-                        level, reason = Level.WARN, f"no pitch ({s.gyro_reason or 'IMU has no attitude'}); assumed level"
-                    out[i]["current"] = ci.status_from(j, conf, flag, u, cur, imax, pitch, s.stamp_s, level, reason)
-            for i, s in enumerate(snaps):
-                if "current" not in out[i]:
-                    out[i]["current"] = IndicatorStatus.unusable("current", Level.STALE, s.currents_reason, s.stamp_s)
+                c_out = (conf, flag, u, cur, imax, pitch)
+                c_in = (cur, pitch, roll)
+                level[rows] = [int(Level.OK if snaps[i].pitch is not None else Level.WARN) for i in rows]
+                conf_b[rows] = conf
+                flag_b[rows] = flag
+
+            def current_status(i: int, pos: Any = pos, c_out: Any = c_out) -> IndicatorStatus:
+                j, s = int(pos[i]), snaps[i]
+                if j < 0:
+                    return IndicatorStatus.unusable("current", Level.STALE, s.currents_reason, s.stamp_s)
+                lv, reason = Level.OK, ""
+                if s.pitch is None:
+                    lv, reason = Level.WARN, f"no pitch ({s.gyro_reason or 'IMU has no attitude'}); assumed level"
+                conf, flag, u, cur, imax, pitch = c_out
+                return ci.status_from(j, conf, flag, u, cur, imax, pitch, s.stamp_s, lv, reason)
+
+            def current_estimates(rows: list[int] = rows, c_in: Any = c_in) -> dict[str, FloatArray]:
+                """The CI's per-wheel slip and sinkage (its ``wheel_estimates``) as columns."""
+                cols: dict[str, FloatArray] = {}
+                if not rows:
+                    return cols
+                slip, sinkage = ci.wheel_estimates(*c_in)
+                for k, wid in enumerate(self.rover.wheel_ids):
+                    for key, src in ((f"slip_{wid}", slip), (f"sinkage_{wid}_m", sinkage)):
+                        col = cols[key] = np.full(B, math.nan)
+                        col[rows] = src[:, k]
+                return cols
+
+            out["current"] = _IndicatorBatch(level, conf_b, flag_b, current_status,
+                                             current_estimates if hasattr(ci, "wheel_estimates") else None)
         return out
+
+    def _indicator_statuses(self, snaps: list[_Snapshot]) -> list[dict[str, IndicatorStatus]]:
+        """The indicators' status objects for a batch of snapshots (see :meth:`_indicator_batch`)."""
+        batch = self._indicator_batch(snaps)
+        return [{name: b.status(i) for name, b in batch.items()} for i in range(len(snaps))]
 
     def _fuse(self, stamp_s: float, statuses: dict[str, IndicatorStatus], smooth: bool = True) -> AwsStatus:
         applicable = [s for s in statuses.values() if s.level is not Level.NOT_APPLICABLE]
@@ -380,6 +459,26 @@ class AwsMonitor:
     def last_status(self) -> AwsStatus | None:
         return self._last_status
 
+    def _feed(self, messages: Iterable[WheelStates | ImuSample | DriveCommand], on_error: str) -> list[_Snapshot]:
+        """``update()`` each message; the snapshot after every accepted wheel-state message."""
+        snaps: list[_Snapshot] = []
+        update_wheels, update_imu, update_command = self.update_wheels, self.update_imu, self.update_command
+        for msg in messages:
+            try:
+                if type(msg) is WheelStates:
+                    if update_wheels(msg):
+                        snaps.append(self._snapshot(msg.stamp_s))
+                elif type(msg) is ImuSample:
+                    update_imu(msg)
+                elif type(msg) is DriveCommand:
+                    update_command(msg)
+                elif self.update(msg) and isinstance(msg, WheelStates):
+                    snaps.append(self._snapshot(msg.stamp_s))
+            except MessageError:
+                if on_error == "raise":
+                    raise
+        return snaps
+
     def replay(self, messages: Iterable[WheelStates | ImuSample | DriveCommand],
                on_error: str = "count") -> list[AwsStatus]:
         """Feed a time-ordered message sequence; evaluate after every accepted wheel-state message.
@@ -389,21 +488,230 @@ class AwsMonitor:
         ``on_error="count"`` skips and counts messages that do not fit the rover;
         ``"raise"`` re-raises.
         """
-        snaps: list[_Snapshot] = []
-        for msg in messages:
-            try:
-                accepted = self.update(msg)
-            except MessageError:
-                if on_error == "raise":
-                    raise
-                continue
-            if accepted and isinstance(msg, WheelStates):
-                snaps.append(self._snapshot(msg.stamp_s))
+        snaps = self._feed(messages, on_error)
         statuses: list[AwsStatus] = []
-        for start in range(0, len(snaps), 8192):
-            chunk = snaps[start:start + 8192]
+        for start in range(0, len(snaps), _BATCH):
+            chunk = snaps[start:start + _BATCH]
             for snap, ind in zip(chunk, self._indicator_statuses(chunk), strict=True):
                 statuses.append(self._fuse(snap.stamp_s, ind))
         if statuses:
             self._last_status = statuses[-1]
         return statuses
+
+    def replay_columns(self, messages: Iterable[WheelStates | ImuSample | DriveCommand], on_error: str = "count",
+                       values: bool | tuple[str, ...] = False) -> ReplayColumns:
+        """:meth:`replay` as columns: the same verdicts, without a status object per instant.
+
+        For the evaluator: row k of every array is what :meth:`replay` (and so the live
+        ``update_*`` / ``evaluate``) gives for the k-th accepted wheel-state message, bit for
+        bit: the same snapshots, indicator batches and smoother; only the fusion is written
+        over arrays (tests hold the two forms equal). ``values``: the indicators' input values
+        too: ``True`` all of them, a tuple of prefixes those whose key starts with one (found on
+        a sample row per batch), ``False`` none.
+        """
+        snaps = self._feed(messages, on_error)
+        parts: list[ReplayColumns] = []
+        for start in range(0, len(snaps), _BATCH):
+            parts.append(self._columns(snaps[start:start + _BATCH], values))
+        cols = ReplayColumns.concatenate(parts, INDICATOR_NAMES)
+        if snaps:
+            last = self._fuse(snaps[-1].stamp_s, self._indicator_statuses([snaps[-1]])[0], smooth=False)
+            sm = float(cols.smoothed_confidence[-1])
+            self._last_status = dataclasses.replace(last, smoothed_confidence=None if math.isnan(sm) else sm)
+        return cols
+
+    def _columns(self, snaps: list[_Snapshot], values: bool | tuple[str, ...]) -> ReplayColumns:
+        batch = self._indicator_batch(snaps)
+        B = len(snaps)
+        if not self._columns_agree(batch, B):  # a guard, should an indicator change what its status says
+            return self._columns_from_statuses(snaps, [{k: b.status(i) for k, b in batch.items()}
+                                                       for i in range(B)], values)
+        level = np.stack([batch[k].level for k in INDICATOR_NAMES])
+        flag = np.stack([batch[k].flag for k in INDICATOR_NAMES])
+        conf = np.stack([batch[k].confidence for k in INDICATOR_NAMES])
+        stamps = [s.stamp_s for s in snaps]
+        fused_flag, fused_conf = _fuse_columns(level, flag, conf)
+        smoothed = self._smooth_columns(stamps, fused_flag, fused_conf)
+        vals: dict[str, dict[str, FloatArray]] = {k: {} for k in INDICATOR_NAMES}
+        if values:
+            for name, b in batch.items():
+                fast = _estimate_columns(b, values, B) if isinstance(values, tuple) else None
+                vals[name] = fast if fast is not None else _value_columns(b.status, b.level, B, values)
+        return ReplayColumns(
+            t_s=np.array(stamps, dtype=np.float64),
+            flags={**{k: flag[j] for j, k in enumerate(INDICATOR_NAMES)}, "fused": fused_flag},
+            confidence={**{k: conf[j] for j, k in enumerate(INDICATOR_NAMES)}, "fused": fused_conf},
+            smoothed_confidence=smoothed,
+            levels={k: level[j] for j, k in enumerate(INDICATOR_NAMES)},
+            values=vals,
+        )
+
+    def _columns_agree(self, batch: dict[str, _IndicatorBatch], B: int) -> bool:
+        """Spot check: a few rows' status objects carry the columns' level, flag and confidence."""
+        for b in batch.values():
+            for i in _sample_rows(b.level, B):
+                st = b.status(i)
+                if int(st.level) != int(b.level[i]):
+                    return False
+                want_flag = math.nan if st.flag is None else float(st.flag)
+                want_conf = math.nan if st.confidence is None else float(st.confidence)
+                if not (_same_float(float(b.flag[i]), want_flag) and _same_float(float(b.confidence[i]), want_conf)):
+                    return False
+        return True
+
+    def _columns_from_statuses(self, snaps: list[_Snapshot], statuses: list[dict[str, IndicatorStatus]],
+                               values: bool | tuple[str, ...]) -> ReplayColumns:
+        """The columns built from status objects (the slow, always-correct form)."""
+        fused = [self._fuse(s.stamp_s, ind) for s, ind in zip(snaps, statuses, strict=True)]
+
+        def col(vals: Iterable[float | bool | None]) -> FloatArray:
+            return np.array([math.nan if v is None else float(v) for v in vals], dtype=np.float64)
+
+        vals: dict[str, dict[str, FloatArray]] = {k: {} for k in INDICATOR_NAMES}
+        if values:
+            for name in INDICATOR_NAMES:
+                lv = np.array([int(ind[name].level) for ind in statuses], dtype=np.int8)
+
+
+                def status(i: int, name: str = name) -> IndicatorStatus:
+                    return statuses[i][name]
+
+                vals[name] = _value_columns(status, lv, len(snaps), values)
+        return ReplayColumns(
+            t_s=np.array([s.stamp_s for s in snaps], dtype=np.float64),
+            flags={**{k: col(x.indicators[k].flag for x in fused) for k in INDICATOR_NAMES},
+                   "fused": col(x.flag for x in fused)},
+            confidence={**{k: col(x.indicators[k].confidence for x in fused) for k in INDICATOR_NAMES},
+                        "fused": col(x.confidence for x in fused)},
+            smoothed_confidence=col(x.smoothed_confidence for x in fused),
+            levels={k: np.array([int(x.indicators[k].level) for x in fused], dtype=np.int8) for k in INDICATOR_NAMES},
+            values=vals,
+        )
+
+    def _smooth_columns(self, stamps: list[float], fused_flag: FloatArray, fused_conf: FloatArray) -> FloatArray:
+        """The confidence smoother stepped as :meth:`_fuse` steps it, row by row."""
+        sm = self._smoother
+        update, reset = sm.update, sm.reset
+        out = []
+        nan = math.nan
+        for t, f, c in zip(stamps, fused_flag.tolist(), fused_conf.tolist(), strict=True):
+            if f != f:  # UNKNOWN
+                reset()
+                out.append(nan)
+            else:
+                out.append(update(t, c))
+        return np.array(out, dtype=np.float64)
+
+
+_BATCH = 8192  # snapshots per indicator batch
+
+
+@dataclass
+class ReplayColumns:
+    """:meth:`AwsMonitor.replay` as arrays, one row per evaluation instant (accepted wheel-state message).
+
+    ``flags[name]``: 1.0 raised, 0.0 lowered, NaN unknown/unusable, for the three indicators and
+    ``"fused"``; ``confidence[name]`` likewise NaN when unusable; ``smoothed_confidence``: the
+    fused one after the Kalman smoother (NaN when UNKNOWN); ``levels[name]``: the indicator's
+    :class:`~monitor.status.Level` values (int8); ``values[name][key]``: its input values where
+    asked for (NaN where it had none).
+    """
+
+    t_s: FloatArray
+    flags: dict[str, FloatArray]
+    confidence: dict[str, FloatArray]
+    smoothed_confidence: FloatArray
+    levels: dict[str, npt.NDArray[np.int8]]
+    values: dict[str, dict[str, FloatArray]]
+
+    @staticmethod
+    def concatenate(parts: list[ReplayColumns], names: tuple[str, ...] = INDICATOR_NAMES) -> ReplayColumns:
+        """Rows of several column sets, in order (value keys missing from a part are NaN there)."""
+        def cat(arrays: list[Any], dtype: Any) -> Any:
+            return np.concatenate(arrays) if arrays else np.zeros(0, dtype=dtype)
+
+        flag_names = names + ("fused",)
+        values: dict[str, dict[str, FloatArray]] = {k: {} for k in names}
+        for name in names:
+            keys = list(dict.fromkeys(key for p in parts for key in p.values.get(name, {})))
+            for key in keys:
+                values[name][key] = cat([p.values.get(name, {}).get(key, np.full(p.t_s.size, math.nan))
+                                         for p in parts], np.float64)
+        return ReplayColumns(
+            t_s=cat([p.t_s for p in parts], np.float64),
+            flags={k: cat([p.flags[k] for p in parts], np.float64) for k in flag_names},
+            confidence={k: cat([p.confidence[k] for p in parts], np.float64) for k in flag_names},
+            smoothed_confidence=cat([p.smoothed_confidence for p in parts], np.float64),
+            levels={k: cat([p.levels[k] for p in parts], np.int8) for k in names},
+            values=values,
+        )
+
+
+def _fuse_columns(level: npt.NDArray[np.int8], flag: FloatArray, conf: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:meth:`AwsMonitor._fuse` over arrays (n_indicators, B): fused flag (1/0/NaN) and confidence.
+
+    SLIPPING (1.0) if a usable indicator flags; GRIPPING (0.0) if every applicable one is usable
+    and none flags; else UNKNOWN (NaN). Confidence: max of the usable confidences, NaN when UNKNOWN.
+    """
+    applicable = level != int(Level.NOT_APPLICABLE)
+    usable = level <= int(Level.WARN)
+    raised = (usable & (flag == 1.0)).any(axis=0)
+    n_usable = usable.sum(axis=0)
+    gripping = ~raised & (n_usable > 0) & (n_usable == applicable.sum(axis=0))
+    fused = np.where(raised, 1.0, np.where(gripping, 0.0, math.nan))
+    best = np.where(usable, conf, -math.inf).max(axis=0)
+    return fused, np.where(np.isnan(fused), math.nan, best)
+
+
+def _sample_rows(level: npt.NDArray[np.int8], B: int) -> list[int]:
+    """Rows to spot-check: the first and last of the batch, the first, middle and last usable one."""
+    usable = np.nonzero(level <= int(Level.WARN))[0]
+    rows = {0, B - 1}
+    if usable.size:
+        rows |= {int(usable[0]), int(usable[-1]), int(usable[len(usable) // 2])}
+    return sorted(rows)
+
+
+def _same_float(a: float, b: float) -> bool:
+    return a == b or (a != a and b != b)
+
+
+def _estimate_columns(b: _IndicatorBatch, prefixes: tuple[str, ...], B: int) -> dict[str, FloatArray] | None:
+    """The indicator's estimate values as columns from its batch form, if that form agrees with its
+    status objects on sample rows (same keys, same values bit for bit); None: use the status objects."""
+    if b.estimates is None:
+        return None
+    try:
+        cols = {k: v for k, v in b.estimates().items() if k.startswith(prefixes)}
+    except (ValueError, TypeError, AttributeError, IndexError):
+        return None
+    nan = math.nan
+    for i in _sample_rows(b.level, B):
+        want = {k: v for k, v in b.status(i).values.items() if k.startswith(prefixes)}
+        if not set(want) <= set(cols):
+            return None
+        if not all(_same_float(float(cols[k][i]), float(want.get(k, nan))) for k in cols):
+            return None
+    return cols
+
+
+def _value_columns(status: Callable[[int], IndicatorStatus], level: npt.NDArray[np.int8], B: int,
+                   values: bool | tuple[str, ...]) -> dict[str, FloatArray]:
+    """An indicator's input values as columns (all keys, or those starting with a prefix), row by row
+    from its status objects; NaN where a row's status has no such value."""
+    every = values is True
+    prefixes = values if isinstance(values, tuple) else ()
+    usable = np.nonzero(level <= int(Level.WARN))[0]
+    if not every:
+        if not usable.size or not any(k.startswith(prefixes) for k in status(int(usable[0])).values):
+            return {}
+    cols: dict[str, list[float]] = {}
+    nan = math.nan
+    for i in range(B):
+        for key, v in status(i).values.items():
+            if every or key.startswith(prefixes):
+                c = cols.get(key)
+                if c is None:
+                    c = cols[key] = [nan] * B
+                c[i] = v
+    return {k: np.array(v, dtype=np.float64) for k, v in cols.items()}

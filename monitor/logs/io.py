@@ -16,12 +16,11 @@ from __future__ import annotations
 import json
 import math
 import os
+import tomllib
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
-
-import tomllib
 
 from monitor.config import RoverConfig, SoilConfig, rover_from_dict, soil_from_dict
 from monitor.logs.schemas import GENERIC_SCHEMA, SCHEMA_VERSION, SCHEMAS, schema_for_topic
@@ -62,10 +61,12 @@ class LogWriter:
 
         self.path = Path(path)
         self._f: IO[bytes] = open(self.path, "wb")
+        # CRCs of every chunk and of the whole data section: a damaged file is an error, never a
+        # silently shorter log (a flipped record opcode could otherwise hide a whole chunk)
         try:
-            self._w = Writer(self._f, compression=CompressionType.ZSTD, chunk_size=CHUNK_BYTES)
+            self._w = Writer(self._f, compression=CompressionType.ZSTD, chunk_size=CHUNK_BYTES, enable_data_crcs=True)
         except UnsupportedCompressionError:  # zstandard missing -> uncompressed chunks
-            self._w = Writer(self._f, compression=CompressionType.NONE, chunk_size=CHUNK_BYTES)
+            self._w = Writer(self._f, compression=CompressionType.NONE, chunk_size=CHUNK_BYTES, enable_data_crcs=True)
         self._w.start(profile=PROFILE, library="slipmon")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -161,12 +162,18 @@ class ReadStats:
         }
 
 
+_MAGIC = b"\x89MCAP0\r\n"
+BLOCK_MESSAGES = 4096  # messages handed on per block (the consumers loop over blocks)
+
+
 class LogReader:
     """Read a slipmon MCAP log in one sequential pass (works on unfinished files up to the damage).
 
     Opening checks the magic bytes and reads the ``slipmon`` metadata record; :meth:`messages`
     streams ``(topic, stamp_s, dict)`` in file order, checking each channel's schema as it
-    appears. CRCs are validated, so flipped bytes are caught, not decoded.
+    appears. Records are read by the ``mcap`` package's ``StreamReader`` with CRC validation
+    (each chunk's, and the data section's: the writer stores both), so flipped bytes are
+    caught, not decoded.
     """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
@@ -175,7 +182,7 @@ class LogReader:
             raise LogError(f"{self.path}: no such log file")
         with open(self.path, "rb") as f:
             magic = f.read(8)
-        if magic != b"\x89MCAP0\r\n":
+        if magic != _MAGIC:
             raise LogError(f"{self.path}: not an MCAP file (bad magic bytes)")
         self.metadata: dict[str, str] = {}
         self.channels: dict[str, str] = {}
@@ -187,7 +194,7 @@ class LogReader:
         return iter(StreamReader(f, validate_crcs=True).records)
 
     def _read_metadata(self) -> None:
-        from mcap.records import Message, Metadata
+        from mcap.records import Chunk, Message, Metadata
 
         try:
             with open(self.path, "rb") as f:
@@ -195,7 +202,7 @@ class LogReader:
                     if isinstance(rec, Metadata) and rec.name == METADATA_NAME:
                         self.metadata = dict(rec.metadata)
                         return
-                    if isinstance(rec, Message):
+                    if isinstance(rec, (Message, Chunk)):
                         return
         except Exception as e:  # mcap raises several exception types for damaged files
             raise LogError(
@@ -249,55 +256,68 @@ class LogReader:
         return self.metadata.get("ground_truth", "") == "none"
 
     # -- streaming
-    def raw_messages(self, stats: ReadStats | None = None) -> Iterator[tuple[str, float, bytes]]:
-        """``(topic, log_time_s, json bytes)`` in file order; a damaged file raises :class:`LogError`."""
+    def _message_blocks(self, stats: ReadStats) -> Iterator[list[tuple[str, int, bytes]]]:
+        """Messages of known channels in blocks of up to :data:`BLOCK_MESSAGES`:
+        ``(topic, log_time_ns, json bytes)``.
+
+        Unknown channels are counted in ``stats.ignored_channels``; a damaged file raises
+        :class:`LogError` naming the time and channel of the last good message.
+        """
         from mcap.records import Channel, Message, Schema
 
-        stats = stats if stats is not None else ReadStats()
         schemas: dict[int, Schema] = {}
-        chans: dict[int, tuple[str, str | None]] = {}
-        last_t = 0.0
-        last_topic = "(none)"
+        chans: dict[int, tuple[str, bool]] = {}   # channel id -> (topic, known to this version)
+        ignored = stats.ignored_channels
+        block: list[tuple[str, int, bytes]] = []
+        last: tuple[str, int] | None = None
         with open(self.path, "rb") as f:
             it = self._records(f)
             while True:
                 try:
                     rec = next(it)
                 except StopIteration:
-                    return
-                except Exception as e:
+                    break
+                except Exception as e:  # mcap raises several exception types for damaged files
+                    if block:
+                        last = block[-1][:2]
+                        yield block           # the messages before the damage, then the error
+                    t, topic = (last[1] / _NS, last[0]) if last else (0.0, "(none)")
                     raise LogError(
-                        f"{self.path}: corrupt or truncated after t={last_t:.3f} s "
-                        f"(last good message on {last_topic}): {type(e).__name__}: {e}"
+                        f"{self.path}: corrupt or truncated after t={t:.3f} s "
+                        f"(last good message on {topic}): {type(e).__name__}: {e}"
                     ) from e
                 if isinstance(rec, Message):
                     ch = chans.get(rec.channel_id)
                     if ch is None:
-                        raise LogError(
-                            f"{self.path}: message at t={rec.log_time / _NS:.3f} s on an "
-                            f"undeclared channel id {rec.channel_id}"
-                        )
+                        raise LogError(f"{self.path}: message at t={rec.log_time / _NS:.3f} s on an "
+                                       f"undeclared channel id {rec.channel_id}")
                     topic, known = ch
-                    if known is None:
-                        stats.ignored_channels[topic] = stats.ignored_channels.get(topic, 0) + 1
+                    if not known:
+                        ignored[topic] = ignored.get(topic, 0) + 1
                         continue
-                    last_t = rec.log_time / _NS
-                    last_topic = topic
-                    yield topic, last_t, rec.data
+                    block.append((topic, rec.log_time, rec.data))
+                    if len(block) >= BLOCK_MESSAGES:
+                        last = block[-1][:2]
+                        yield block
+                        block = []
                 elif isinstance(rec, Schema):
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
                     sc = schemas.get(rec.schema_id)
-                    known = self._check_channel(
-                        rec.topic,
-                        sc.name if sc else "",
-                        sc.encoding if sc else "",
-                        sc.data if sc else b"",
-                        rec.message_encoding,
-                    )
-                    chans[rec.id] = (rec.topic, known)
+                    known = self._check_channel(rec.topic, sc.name if sc else "", sc.encoding if sc else "",
+                                                sc.data if sc else b"", rec.message_encoding)
+                    chans[rec.id] = (rec.topic, known is not None)
                     if known is not None:
                         self.channels[rec.topic] = known
+        if block:
+            yield block
+
+    def raw_messages(self, stats: ReadStats | None = None) -> Iterator[tuple[str, float, bytes]]:
+        """``(topic, log_time_s, json bytes)`` in file order; a damaged file raises :class:`LogError`."""
+        stats = stats if stats is not None else ReadStats()
+        for block in self._message_blocks(stats):
+            for topic, log_ns, data in block:
+                yield topic, log_ns / _NS, data
 
     def messages(
         self,
@@ -314,45 +334,76 @@ class LogReader:
         wanted = set(topics) if topics is not None else None
         lazy = set(lazy_topics)
         last: dict[str, float] = {}
-        loads = json.loads
-        for topic, t_log, data in self.raw_messages(stats):
-            stats.messages += 1
-            if wanted is not None and topic not in wanted:
-                continue
-            if topic in lazy:
-                prev = last.get(topic)
-                if prev is not None and t_log < prev:
-                    stats.skip(topic, f"t={t_log:.3f} s: time goes backwards (previous {prev:.3f} s)")
+        get_last = last.get
+        isfinite = math.isfinite
+        for block in self._message_blocks(stats):
+            stats.messages += len(block)
+            for topic, log_ns, data in block:
+                if wanted is not None and topic not in wanted:
                     continue
-                last[topic] = t_log
-                yield topic, t_log, data
-                continue
-            try:
-                d = loads(data)
-            except (ValueError, UnicodeDecodeError) as e:
-                stats.skip(topic, f"t={t_log:.3f} s: not valid JSON ({e})")
-                continue
-            if not isinstance(d, dict):
-                stats.skip(topic, f"t={t_log:.3f} s: not a JSON object")
-                continue
-            stamp = d.get("stamp_s", t_log)
-            if isinstance(stamp, bool) or not isinstance(stamp, (int, float)) or not math.isfinite(stamp):
-                stats.skip(topic, f"t={t_log:.3f} s: bad stamp_s {stamp!r}")
-                continue
-            prev = last.get(topic)
-            if prev is not None and stamp < prev:
-                stats.skip(topic, f"t={stamp:.3f} s: time goes backwards (previous {prev:.3f} s)")
-                continue
-            last[topic] = float(stamp)
-            yield topic, float(stamp), d
+                t_log = log_ns / _NS
+                if topic in lazy:
+                    prev = get_last(topic)
+                    if prev is not None and t_log < prev:
+                        stats.skip(topic, f"t={t_log:.3f} s: time goes backwards (previous {prev:.3f} s)")
+                        continue
+                    last[topic] = t_log
+                    yield topic, t_log, data
+                    continue
+                d = _loads(data)
+                if type(d) is not dict:
+                    stats.skip(topic, f"t={t_log:.3f} s: " + (
+                        f"not valid JSON ({d})" if isinstance(d, _BadJson) else "not a JSON object"))
+                    continue
+                stamp = d.get("stamp_s", t_log)
+                if type(stamp) is not float:
+                    try:
+                        if isinstance(stamp, bool) or not isinstance(stamp, (int, float)):
+                            raise TypeError
+                        stamp = float(stamp)
+                    except (TypeError, OverflowError):
+                        stamp = math.nan
+                if not isfinite(stamp):
+                    stats.skip(topic, f"t={t_log:.3f} s: bad stamp_s {d.get('stamp_s')!r}")
+                    continue
+                prev = get_last(topic)
+                if prev is not None and stamp < prev:
+                    stats.skip(topic, f"t={stamp:.3f} s: time goes backwards (previous {prev:.3f} s)")
+                    continue
+                last[topic] = stamp
+                yield topic, stamp, d
+
+
+class _BadJson(str):
+    """Internal: the error text of a payload that is not JSON."""
+
+
+_scan_once = json.JSONDecoder().scan_once  # type: ignore[attr-defined]
+
+
+def _loads(data: bytes) -> Any:
+    """``json.loads(data)``, or a :class:`_BadJson` with the error text; the common case without
+    ``json.loads``' per-call encoding detection and regular-expression whitespace skipping."""
+    try:
+        s = data.decode()
+        value, end = _scan_once(s, 0)
+        if end == len(s):
+            return value
+    except (StopIteration, ValueError, RecursionError):
+        pass
+    try:  # the general path decides (other encodings, whitespace, the error message)
+        return json.loads(data)
+    except (ValueError, UnicodeDecodeError) as e:
+        return _BadJson(str(e))
+    except RecursionError:
+        return _BadJson("nested too deeply")
 
 
 def decode_payload(topic: str, t_s: float, data: bytes, stats: ReadStats) -> dict[str, Any] | None:
     """Decode one lazily passed message; a bad one is counted in ``stats`` and gives None."""
-    try:
-        d = json.loads(data)
-    except (ValueError, UnicodeDecodeError) as e:
-        stats.skip(topic, f"t={t_s:.3f} s: not valid JSON ({e})")
+    d = _loads(data)
+    if isinstance(d, _BadJson):
+        stats.skip(topic, f"t={t_s:.3f} s: not valid JSON ({d})")
         return None
     if not isinstance(d, dict):
         stats.skip(topic, f"t={t_s:.3f} s: not a JSON object")
