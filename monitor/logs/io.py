@@ -335,6 +335,16 @@ class LogReader:
         lazy = set(lazy_topics)
         last: dict[str, float] = {}
         get_last = last.get
+
+        def in_order(topic: str, t: float) -> bool:
+            """Record ``t`` as the channel's latest time, or count the message as going backwards."""
+            prev = get_last(topic)
+            if prev is not None and t < prev:
+                stats.skip(topic, f"t={t:.3f} s: time goes backwards (previous {prev:.3f} s)")
+                return False
+            last[topic] = t
+            return True
+
         isfinite = math.isfinite
         for block in self._message_blocks(stats):
             stats.messages += len(block)
@@ -343,11 +353,8 @@ class LogReader:
                     continue
                 t_log = log_ns / _NS
                 if topic in lazy:
-                    prev = get_last(topic)
-                    if prev is not None and t_log < prev:
-                        stats.skip(topic, f"t={t_log:.3f} s: time goes backwards (previous {prev:.3f} s)")
+                    if not in_order(topic, t_log):
                         continue
-                    last[topic] = t_log
                     yield topic, t_log, data
                     continue
                 d = _loads(data)
@@ -366,11 +373,8 @@ class LogReader:
                 if not isfinite(stamp):
                     stats.skip(topic, f"t={t_log:.3f} s: bad stamp_s {d.get('stamp_s')!r}")
                     continue
-                prev = get_last(topic)
-                if prev is not None and stamp < prev:
-                    stats.skip(topic, f"t={stamp:.3f} s: time goes backwards (previous {prev:.3f} s)")
+                if not in_order(topic, stamp):
                     continue
-                last[topic] = stamp
                 yield topic, stamp, d
 
 
