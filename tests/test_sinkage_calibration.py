@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
-import tomllib
 from numpy.testing import assert_allclose
 
 from monitor.config import ConfigError

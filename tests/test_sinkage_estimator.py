@@ -108,9 +108,7 @@ def test_precision_tracks_truth_across_sinkage(clean):
     got = []
     for z_rel in (0.08, 0.16, 0.24, 0.32):
         t1 = math.acos(1 - z_rel)
-        s2 = replace(
-            sc, soil=replace(sc.soil, entry_angle_rad=t1, exit_angle_rad=0.5 * t1, heap_height_m=0.0)
-        )
+        s2 = replace(sc, soil=replace(sc.soil, entry_angle_rad=t1, exit_angle_rad=0.5 * t1, heap_height_m=0.0))
         e = est.estimate(render_wheel_image(s2))
         assert e.level.usable, e.reason
         got.append(e.sinkage_m / r)
@@ -330,3 +328,57 @@ def test_motion_blur_along_the_contact_lines_is_not_read_as_soil(clean, length_p
         assert abs(e.sinkage_m - sc.sinkage_m) / r <= 0.08, e
     else:
         assert e.reason
+
+
+def _motion_blur(img, length_px, ang_rad):
+    n = int(math.ceil(length_px)) | 1
+    kern = np.zeros((n, n), np.float32)
+    c = n // 2
+    for t in np.linspace(-length_px / 2, length_px / 2, 8 * n):
+        kern[int(round(c + t * math.sin(ang_rad))), int(round(c + t * math.cos(ang_rad)))] += 1
+    return cv2.filter2D(img, -1, kern / kern.sum())
+
+
+def test_blur_model_is_estimated_from_the_pattern(clean):
+    """Motion blur length and image direction, and defocus, come back from the ring pattern;
+    a sharp frame keeps the box template everywhere."""
+    sc, img, cal = clean
+    est = VisualSinkageEstimator(cal)
+    e = est.estimate(img)
+    assert "windows_matched_fraction" not in e.values
+    assert e.values["blur_length_px"] <= 2.0
+    for length, ang_deg in ((5.0, 0.0), (5.0, 150.0)):
+        v = est.estimate(_motion_blur(img, length, math.radians(ang_deg))).values
+        assert abs(v["blur_length_px"] - length) <= 1.5, v
+        d = abs((v["blur_direction_deg"] - ang_deg + 90.0) % 180.0 - 90.0)
+        assert d <= 20.0, v
+    v = est.estimate(cv2.GaussianBlur(img, (0, 0), 1.5)).values
+    assert abs(v["defocus_sigma_px"] - 1.5) <= 0.4, v
+    assert v["windows_matched_fraction"] > 0.5
+
+
+@pytest.mark.parametrize("length_px", [3.0, 7.0])
+def test_blur_matched_template_reads_blurred_and_inverted_rings(clean, length_px):
+    """Motion blur at 45 deg in the image: along some lines the rings are smeared below half
+    contrast (3 px) or inverted (7 px, longer than the ring pitch in pixels). The box template
+    alone refused these frames; the blur-matched templates read them."""
+    sc, img, cal = clean
+    e = VisualSinkageEstimator(cal).estimate(_motion_blur(img, length_px, math.radians(45.0)))
+    assert e.level.usable, e.reason
+    assert abs(e.sinkage_m - sc.sinkage_m) / sc.wheel.radius_m <= 0.03, e
+
+
+def test_boundary_bulge_closed_form():
+    from monitor.sinkage.estimator import _boundary_bulge
+
+    line = np.array([[0.01, -0.05], [0.02, -0.048], [0.03, -0.046], [0.04, -0.044]])
+    assert_allclose = np.testing.assert_allclose
+    assert_allclose(_boundary_bulge(line), 0.0, atol=1e-12)
+    # A hump of height h over a horizontal chord (end points ordered by radius from the hub).
+    h = 0.002
+    x = np.linspace(0.01, 0.05, 5)
+    pts = np.column_stack([x, -0.05 + h * (1.0 - ((x - 0.03) / 0.02) ** 2)])
+    assert_allclose(_boundary_bulge(pts), h, rtol=1e-9)
+    # Bending up towards the rim (bow wave): negative.
+    assert _boundary_bulge(np.column_stack([x, -0.05 + h * ((x - 0.01) / 0.04) ** 2])) < 0
+    assert math.isnan(_boundary_bulge(line[:2]))

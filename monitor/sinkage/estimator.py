@@ -27,7 +27,10 @@ Steps, all vectorised (OpenCV + numpy; no Python loop over pixels or lines):
    is "wheel", with fewer "soil"; the contact angle is the wheel/soil transition.
    *rings* method (default, beyond the paper): each ring window is matched against the
    ideal ring profile (normalised cross-correlation, immune to lighting gain and
-   shadows) with a detection floor set by the measured noise; lines that cannot tell
+   shadows) with a detection floor set by the measured noise; motion blur (length and
+   direction) and defocus are estimated from the soil-free part of the pattern and ring
+   windows the blur smears or inverts are read with blur-matched templates (the ring profile
+   convolved with the blur along that line); lines that cannot tell
    soil from lost contrast (no ring seen, soil-free antipode unreadable, ring modulation
    degraded by blur along the line) are "unknown", and long runs of them are barriers.
    Every ring then has its own covered/visible change point over angle (a maximum-sum
@@ -36,8 +39,9 @@ Steps, all vectorised (OpenCV + numpy; no Python loop over pixels or lines):
    line in the wheel plane; the outermost few are fitted with a straight line (total
    least squares, one outlier pass), checked to be a plausible soil line, and intersected
    with the rim circle r = R, which gives the contact angles to a fraction of the ring
-   pitch instead of the paper's one-pitch resolution; the extrapolation to the rim sets
-   part of the confidence.
+   pitch instead of the paper's one-pitch resolution; the extrapolation to the rim and a
+   hump of the boundary (the silhouette of a mound or rock in front of the face) set part
+   of the confidence.
 4. Sinkage from the entry angle, a confidence in [0, 1] and a level with a reason.
 """
 
@@ -71,6 +75,22 @@ F32 = NDArray[np.float32]
 _ONE_SIDED_MIN_CONF = 0.35
 # ... and when the rear side shows no soil over the pattern (shallow exit).
 _SHALLOW_EXIT_MIN_CONF = 0.25
+# Boundary hump (height above the chord of its end points, % of R) accepted without penalty
+# (transition noise, grain-scale waviness of the soil line), and the scale of the penalty.
+# Blur model grids: bank of blurred ring templates (box length b, Gaussian sigma g, in ring
+# pitches) and the per-frame search (length L px over N_DIR directions, defocus sigma px).
+_BLUR_NB, _BLUR_DB = 81, 0.05
+_BLUR_NG, _BLUR_DG = 31, 0.02
+_BLUR_N_DIR = 12
+_BLUR_NL, _BLUR_DL = 10, 1.0
+# Blur of the sampling itself (pixel footprint and bilinear interpolation), Gaussian sigma px.
+_SAMPLING_SIGMA_PX = 0.45
+# A ring window whose box-template response the blur lowers below this fraction (or inverts)
+# is read with its blur-matched template instead.
+_BOX_MIN_ATTENUATION = 0.3
+_BLUR_NSIG, _BLUR_DSIG = 13, 0.2
+_HUMP_FREE_PCT_R = 1.0
+_HUMP_SCALE_PCT_R = 1.5
 
 
 @dataclass(frozen=True)
@@ -150,6 +170,8 @@ class _Side:
     paper_angle_rad: float | None
     points: NDArray[np.float64]
     transitions: NDArray[np.float64]
+    # Height of the boundary above the chord of its end points (m; NaN with < 3 points).
+    bulge_m: float = float("nan")
 
 
 class VisualSinkageEstimator:
@@ -176,9 +198,7 @@ class VisualSinkageEstimator:
         offs = half * ((np.arange(n) + 0.5) * 2.0 / n - 1.0)  # (n,) window offsets, m
         tmpl = (np.abs(offs) <= w / 2.0).astype(np.float64)
         if tmpl.sum() < 1 or tmpl.sum() >= n:
-            raise ConfigError(
-                "pattern: rings too thin for the radial sampling; lower estimator.radial_step_m"
-            )
+            raise ConfigError("pattern: rings too thin for the radial sampling; lower estimator.radial_step_m")
         t = -(tmpl - tmpl.mean())  # dark ring -> positive correlation
         self._tmpl = (t / np.linalg.norm(t)).astype(np.float32)  # (n,) unit, zero mean
         self._tmpl_amp = float(1.0 / np.linalg.norm(t))  # amplitude (DN) per unit correlation * ||x||
@@ -207,8 +227,7 @@ class VisualSinkageEstimator:
         sl = sd[:n_low]
         if not np.all(np.isfinite(sl)) or not (np.all(sl > 0) or np.all(sl < 0)):
             raise ConfigError(
-                "camera.homography: part of the wheel pattern maps behind the camera "
-                "(projective depth changes sign)"
+                "camera.homography: part of the wheel pattern maps behind the camera (projective depth changes sign)"
             )
         sgn = 1.0 if np.all(sl > 0) else -1.0
         wpx, hpx = calib.image_width_px, calib.image_height_px
@@ -229,9 +248,7 @@ class VisualSinkageEstimator:
             )
         low20 = np.abs(theta) <= math.radians(20.0)
         if not inside[:n_low][low20].any():
-            raise ConfigError(
-                "camera.homography: the bottom of the wheel (|theta| <= 20 deg) is outside the image"
-            )
+            raise ConfigError("camera.homography: the bottom of the wheel (|theta| <= 20 deg) is outside the image")
         mx = np.where(inside, uv[..., 0], -10.0).astype(np.float32)
         my = np.where(inside, uv[..., 1], -10.0).astype(np.float32)
         self._map1, self._map2 = cv2.convertMaps(mx, my, cv2.CV_16SC2)
@@ -239,8 +256,7 @@ class VisualSinkageEstimator:
         with np.errstate(invalid="ignore"):
             dpx = np.hypot(*np.moveaxis(np.diff(uv, axis=1), -1, 0)) / np.diff(radii)[None, :]
         self.period_px = (
-            np.nan_to_num(np.nanmin(np.where(np.isfinite(dpx), dpx, np.nan), axis=1), nan=0.0)
-            * calib.ring_pitch_m
+            np.nan_to_num(np.nanmin(np.where(np.isfinite(dpx), dpx, np.nan), axis=1), nan=0.0) * calib.ring_pitch_m
         )  # (2M,)
         resolved = self.period_px >= s.min_period_px
         # Tangential filter; lines next to the frame edge are invalid as far as it reaches.
@@ -266,10 +282,164 @@ class VisualSinkageEstimator:
                 "camera: the rings at the bottom of the wheel are not resolved in the image "
                 f"(ring pitch spans < {s.min_period_px:g} px)"
             )
+        self._init_blur_model(uv, dpx, offs, n_low)
         # Noise reduction by the tangential filter (white noise std factor).
-        self._noise_gain = (
-            float(np.sqrt(np.sum(self._kern.astype(np.float64) ** 2))) if self._kern is not None else 1.0
+        self._noise_gain = float(np.sqrt(np.sum(self._kern.astype(np.float64) ** 2))) if self._kern is not None else 1.0
+
+    def _init_blur_model(
+        self, uv: NDArray[np.float64], dpx: NDArray[np.float64], offs: NDArray[np.float64], n_low: int
+    ) -> None:
+        """Calibration-only part of the blur model (see :meth:`_fit_blur`).
+
+        Per line and ring window: the radial direction in the image (rad) and the ring pitch
+        in pixels along it. A bank of ring-window templates: the ideal ring profile (a
+        periodic box of the ring width, by Fourier series) convolved with a box of length b
+        (motion blur along the line) and a Gaussian of sigma g (defocus, plus the sampling's
+        own blur), b and g in ring pitches, sampled at the window offsets; with each, its
+        attenuation as the sharp template measures it (signed: a box longer than one pitch
+        inverts the rings) and its own energy relative to the sharp profile.
+        """
+        pitch = self.calib.ring_pitch_m
+        k, n = self.n_rings, self.n_per_ring
+        na = uv.shape[0]
+        d = np.nan_to_num(dpx, nan=0.0, posinf=0.0, neginf=0.0)
+        d = np.concatenate([d, d[:, -1:]], axis=1).reshape(na, k, n)
+        self._ppitch = np.maximum(np.median(d, axis=2) * pitch, 1e-3)  # (N + Nref, K) px per pitch
+        uvk = np.nan_to_num(uv).reshape(na, k, n, 2)
+        duv = uvk[:, :, -1, :] - uvk[:, :, 0, :]
+        phi = np.arctan2(duv[..., 1], duv[..., 0])  # (N + Nref, K) image direction of the line
+        psi = np.arange(_BLUR_N_DIR) * (math.pi / _BLUR_N_DIR)
+        self._blur_psi = psi
+        # |cos(phi - psi)| / pitch_px: box length in pitches per pixel of blur, (J, N + Nref, K)
+        self._blur_cos = (np.abs(np.cos(phi[None] - psi[:, None, None])) / self._ppitch[None]).astype(np.float32)
+        bb = np.arange(_BLUR_NB) * _BLUR_DB  # box length, pitches
+        gg = np.arange(_BLUR_NG) * _BLUR_DG  # Gaussian sigma, pitches
+        u = offs / pitch  # (n,) sample positions, pitches
+        duty = self.calib.ring_width_m / pitch
+        hn = np.arange(1, 41, dtype=np.float64)
+        cn = 2.0 * np.sin(math.pi * hn * duty) / (math.pi * hn)  # box harmonics
+        tf = np.sinc(bb[:, None, None] * hn[None, None, :]) * np.exp(
+            -2.0 * math.pi**2 * (gg[None, :, None] * hn[None, None, :]) ** 2
+        )  # (NB, NG, H) transfer of the blur at each harmonic
+        cosm = np.cos(2.0 * math.pi * hn[:, None] * u[None, :])  # (H, n)
+        prof = (tf * cn) @ cosm  # (NB, NG, n) blurred ring profile (1 = ring) about its mean
+        prof -= prof.mean(axis=-1, keepdims=True)
+        p0 = prof[0, 0]
+        nrm = np.linalg.norm(prof, axis=-1)  # (NB, NG)
+        tmpl = -prof / np.maximum(nrm, 1e-9)[..., None]  # dark ring -> positive correlation
+        self._bank = tmpl.astype(np.float32).reshape(_BLUR_NB * _BLUR_NG, -1)
+        self._bank_self = (nrm / float(np.linalg.norm(p0))).reshape(-1)
+        t64 = self._tmpl.astype(np.float64)
+        self._bank_proj = ((-prof.reshape(-1, prof.shape[-1])) @ t64) / float(-p0 @ t64)
+        # Elements of the soil-free pattern the blur is fitted on: reference lines (upper half,
+        # every few rings) and lower lines beyond 40 deg from the bottom (every 2 deg, inner third).
+        lines, rings = [], []
+        rsub = max(1, k // 3)
+        for li in range(n_low, na, 2):
+            for ri in range(0, k, rsub):
+                lines.append(li)
+                rings.append(ri)
+        lstep = max(1, int(round(math.radians(4.0) / self.calib.settings.angular_step_rad)))
+        kin = max(1, min(3, k // 3))
+        for li in range(0, n_low, lstep):
+            if abs(self.theta_rad[li]) >= math.radians(40.0):
+                for ri in range(kin):
+                    lines.append(li)
+                    rings.append(ri)
+        fl = np.asarray(lines, np.intp)
+        fr = np.asarray(rings, np.intp)
+        self._fit_lines, self._fit_rings = fl, fr
+        # Per-frame search tables for those elements (calibration-only): Gaussian index per
+        # sigma (S, M), box index per (L, psi) (NL * J, M).
+        pp = self._ppitch[fl, fr]
+        sig = np.arange(_BLUR_NSIG) * _BLUR_DSIG
+        self._fit_ig = np.clip(
+            np.rint(np.hypot(sig[:, None], _SAMPLING_SIGMA_PX) / pp[None, :] / _BLUR_DG), 0, _BLUR_NG - 1
+        ).astype(np.intp)
+        ls = np.arange(_BLUR_NL) * _BLUR_DL
+        bl = ls[:, None, None] * self._blur_cos[:, fl, fr][None, :, :]  # (NL, J, M)
+        self._fit_ib = (np.clip(np.rint(bl / _BLUR_DB), 0, _BLUR_NB - 1).astype(np.intp) * _BLUR_NG).reshape(
+            -1, fl.size
         )
+        self._bank_proj32 = self._bank_proj.astype(np.float32)
+        self._n_low = n_low
+        idx0 = self._bank_index(0.0, 0, 0.0)
+        self._self0 = np.maximum(self._bank_self[idx0], 1e-6).astype(np.float32)
+        self._proj0 = np.maximum(self._bank_proj[idx0], 1e-6).astype(np.float32)
+
+    def _bank_index(self, length_px: float, psi_j: int, sigma_px: float) -> NDArray[np.intp]:
+        """Bank index (N + Nref, K) of every ring window for a blur (L, psi, sigma) in pixels."""
+        b = length_px * self._blur_cos[psi_j]
+        ib = np.clip(np.rint(b / _BLUR_DB), 0, _BLUR_NB - 1).astype(np.intp)
+        g = math.hypot(sigma_px, _SAMPLING_SIGMA_PX) / self._ppitch
+        ig = np.clip(np.rint(g / _BLUR_DG), 0, _BLUR_NG - 1).astype(np.intp)
+        return np.asarray(ib * _BLUR_NG + ig, dtype=np.intp)
+
+    def _fit_blur(
+        self, rel_sharp: F32, valid_all: NDArray[np.bool_]
+    ) -> tuple[NDArray[np.intp] | None, NDArray[np.float32], dict[str, float]]:
+        """Estimate motion blur (length, direction) and defocus from the ring pattern itself.
+
+        ``rel_sharp`` (N + Nref, K): each ring window's contrast (sharp template, signed)
+        relative to its mean level. Data: the soil-free parts of the pattern (reference lines
+        on the upper half, lower lines beyond 40 deg from the bottom, inner rings). Model:
+        rel = m0 * a(b, g) with a the attenuation from the bank, b = L |cos(phi - psi)| / p and
+        g = hypot(sigma, sampling blur) / p, for a blur of L px in image direction psi and a
+        defocus of sigma px, p the ring pitch in px along the line at that ring. Least squares,
+        m0 in closed form (0 <= m0 <= 2, the largest modulation of dark rings on white), grid
+        searches over sigma, then (L, psi), then sigma again.
+
+        Returns the bank index per ring window (None when the frame is sharp enough for the
+        box template: every window keeps >= 85 % of its ring energy), each window's ring
+        energy relative to the unblurred image, and diagnostics.
+        """
+        ones = np.ones(rel_sharp.shape, np.float32)
+        ok = valid_all[self._fit_lines]
+        if np.count_nonzero(ok) < 24:
+            return None, ones, {}
+        w = ok.astype(np.float32)
+        yv = rel_sharp[self._fit_lines, self._fit_rings] * w  # (M,), invalid elements weigh 0
+        yy = float(yv @ yv)
+        proj = self._bank_proj32
+
+        def cost(a: NDArray[np.float32]) -> NDArray[np.float32]:
+            a = a * w
+            saa = np.einsum("gm,gm->g", a, a) + 1e-12
+            sya = a @ yv
+            m0 = np.clip(sya / saa, 0.0, 2.0)
+            return np.asarray(yy - 2.0 * m0 * sya + m0 * m0 * saa)
+
+        ig = self._fit_ig  # (S, M)
+        s_i = int(np.argmin(cost(proj[ig])))
+        c2 = cost(proj[self._fit_ib + ig[s_i][None, :]])
+        j2 = int(np.argmin(c2))
+        l_best = float(j2 // _BLUR_N_DIR) * _BLUR_DL
+        psi_j = j2 % _BLUR_N_DIR
+        # Refine the length to half a grid step at that direction, then the defocus again.
+        cf = self._blur_cos[psi_j][self._fit_lines, self._fit_rings]  # (M,)
+        cand = np.array([l_best, l_best - 0.5 * _BLUR_DL, l_best + 0.5 * _BLUR_DL])
+        cand = cand[cand >= 0]
+        ibc = np.clip(np.rint(cand[:, None] * cf[None, :] / _BLUR_DB), 0, _BLUR_NB - 1).astype(np.intp) * _BLUR_NG
+        jc = int(np.argmin(cost(proj[ibc + ig[s_i][None, :]])))
+        l_best = float(cand[jc])
+        s_i = int(np.argmin(cost(proj[ibc[jc][None, :] + ig])))
+        s_best = s_i * _BLUR_DSIG
+        idx = self._bank_index(l_best, psi_j, s_best)
+        box = self._bank_proj32[idx] / self._proj0
+        info = {
+            "blur_length_px": l_best,
+            "blur_direction_deg": math.degrees(float(self._blur_psi[psi_j])),
+            "defocus_sigma_px": s_best,
+        }
+        matched = box < _BOX_MIN_ATTENUATION
+        if float(box[valid_all].min(initial=1.0)) >= _BOX_MIN_ATTENUATION:
+            return None, ones, info
+        own = self._bank_self[idx].astype(np.float32) / self._self0
+        # Windows the box template still reads keep it; the others get their matched template.
+        idx = np.where(matched, idx, -1)
+        n_win = int(np.count_nonzero(valid_all)) * self.n_rings
+        info["windows_matched_fraction"] = float(np.count_nonzero(matched & valid_all[:, None])) / max(1, n_win)
+        return idx, np.where(matched, own, box).astype(np.float32), info
 
     # ------------------------------------------------------------------ per frame
 
@@ -292,8 +462,7 @@ class VisualSinkageEstimator:
         h, w = g.shape[:2]
         if (w, h) != (self.calib.image_width_px, self.calib.image_height_px):
             return None, (
-                f"image is {w}x{h} but the calibration is for "
-                f"{self.calib.image_width_px}x{self.calib.image_height_px}"
+                f"image is {w}x{h} but the calibration is for {self.calib.image_width_px}x{self.calib.image_height_px}"
             )
         return np.ascontiguousarray(g), ""
 
@@ -400,22 +569,42 @@ class VisualSinkageEstimator:
         corr = (wflat @ self._tmpl).reshape(self.n_all, k)  # (2M, K): <x - mean, t>
         wmean = wsum / n
         norm = np.sqrt(np.maximum(wsq - wsum * wmean, 0.0)) + 1e-6
+        wmean = np.maximum(wmean, 1.0)
+        # Blur estimated from the soil-free part of the pattern; when it is significant, every
+        # line is read with its own blur-matched template (the ideal ring profile convolved
+        # with the blur along that line's radial direction, from the bank) instead of the box.
+        bidx, a_win, binfo = self._fit_blur(corr * self._tmpl_amp / wmean, valid_all)
+        vals.update(binfo)
+        if bidx is not None:
+            mw = bidx >= 0
+            tl = self._bank[bidx[mw]]  # (W, n) matched templates of the windows that need one
+            corr[mw] = np.einsum("wn,wn->w", wflat.reshape(self.n_all, k, n)[mw], tl)
+            # Expected ring contrast on each line relative to a sharp image (1 without blur).
+            a_self = a_win.mean(axis=1)
+        else:
+            a_self = a_win[:, 0]
         ncc = corr / norm
-        amp = corr * self._tmpl_amp  # least-squares ring contrast, DN (gap - ring)
+        amp = corr * self._tmpl_amp  # least-squares ring contrast, DN (gap - ring), as blurred
         vis_all = (ncc >= s.match_threshold) & (amp >= np.maximum(floor, 0.25 * c_all)[:, None])
         vis_all &= valid_all[:, None]
         # Ring modulation relative to the local brightness (immune to shadows and light level):
-        # the best visible ring of each line against the whole pattern's typical value. Blur
-        # along a line's radial direction (motion blur) lowers it on every ring of that line,
-        # soil does not lower the rings it leaves visible: such a "degraded" line cannot tell
-        # hidden from covered and is treated as unknown.
-        rel = amp / np.maximum(wmean, 1.0)
+        # the best visible ring of each line against what the blur model predicts for that
+        # line (the pattern's typical sharp modulation times the line's blur attenuation). A
+        # line far below it (blur the model does not explain, glare) cannot tell hidden from
+        # covered and is "degraded"; so is a line where the blur leaves a ring too little
+        # contrast to stand out of the noise (a hidden ring there is no evidence of soil).
+        rel = amp / wmean
         rel_line = np.where(vis_all, rel, 0.0).max(axis=1)  # (N + Nref,)
         full = valid_all & (vis_all.sum(axis=1) >= max(2, (3 * k) // 4))
         degraded = np.zeros(self.n_all, dtype=bool)
         if np.count_nonzero(full) >= 10:
-            rel_ref = float(np.median(rel_line[full]))
-            degraded = valid_all & (rel_line < 0.45 * rel_ref)
+            rel_ref = float(np.median(rel_line[full] / np.maximum(a_self[full], 1e-3)))
+            exp_rel = rel_ref * a_self
+            degraded = valid_all & (rel_line < 0.45 * exp_rel)
+            if bidx is not None:
+                nv = vis_all.sum(axis=1)
+                bright = np.where(vis_all, wmean, 0.0).sum(axis=1) / np.maximum(nv, 1)
+                degraded |= valid_all & (nv > 0) & (exp_rel * bright < 2.5 * floor)
             vals["ring_modulation_ref"] = rel_ref
         vis = vis_all[:nlow]
         amp = amp[:nlow]
@@ -541,6 +730,15 @@ class VisualSinkageEstimator:
                     vals,
                 ), analysis
             conf *= math.exp(-((sigma_pct / 6.0) ** 2)) * math.exp(-((n_missing / 4.0) ** 2))
+        bulge_pct = 100.0 * en.bulge_m / r if math.isfinite(en.bulge_m) else 0.0
+        vals["entry_bulge_pct_r"] = bulge_pct
+        hump = bulge_pct > _HUMP_FREE_PCT_R
+        if hump:
+            # A soil line on the face is straight or bends up towards the entry contact (bow
+            # wave). A boundary that humps above the chord of its end points is the silhouette
+            # of something in front of the face (a mound of soil, a rock) that hides the face's
+            # own soil line and contact, by an unknown amount: the confidence falls with the hump.
+            conf *= math.exp(-(((bulge_pct - _HUMP_FREE_PCT_R) / _HUMP_SCALE_PCT_R) ** 2))
         # A rear side with no soil over the pattern is information (a shallow exit, common
         # for a driving wheel), not a failure; a rear side that could not be read is a warning
         # sign for the whole frame (blur, glare, low light).
@@ -556,13 +754,20 @@ class VisualSinkageEstimator:
         one_sided_min = _ONE_SIDED_MIN_CONF if exit_unread else _SHALLOW_EXIT_MIN_CONF
         if conf < 0.15 or (a_ex is None and conf < one_sided_min):
             vals["rejected_sinkage_m"] = float(z)
+            if hump and bulge_pct > _HUMP_FREE_PCT_R + _HUMP_SCALE_PCT_R:
+                return SinkageEstimate.error(
+                    f"entry contact hidden: the ring boundary humps {bulge_pct:.1f} % R above a "
+                    "straight soil line (soil mound or rock in front of the face?)",
+                    vals,
+                ), analysis
             if a_ex is None and conf >= 0.15:
                 return SinkageEstimate.error(
-                    f"unreliable estimate: exit contact not found ({ex.reason}) and entry "
-                    f"confidence {conf:.2f}",
+                    f"unreliable estimate: exit contact not found ({ex.reason}) and entry confidence {conf:.2f}",
                     vals,
                 ), analysis
             return SinkageEstimate.error(f"unreliable estimate (confidence {conf:.2f})", vals), analysis
+        if hump and bulge_pct > _HUMP_FREE_PCT_R + 0.5 * _HUMP_SCALE_PCT_R:
+            reasons.append(f"ring boundary humps {bulge_pct:.1f} % R (occluder in front of the face?)")
         if conf < 0.4:
             reasons.append(f"low confidence {conf:.2f}")
             level = Level.WARN
@@ -657,17 +862,13 @@ class VisualSinkageEstimator:
         kr = max(2, self._krad)
         elo = np.maximum(0, b_k - kr)
         ehi = b_k + kr
-        edge_ok = (ehi <= nside) & (
-            (c_m[np.minimum(ehi, nside)] - c_m[elo]) >= (np.minimum(ehi, nside) - elo)
-        )
+        edge_ok = (ehi <= nside) & ((c_m[np.minimum(ehi, nside)] - c_m[elo]) >= (np.minimum(ehi, nside) - elo))
         # The transition must be bracketed tightly: the last known covered line before b and
         # the first visible line at b at most ``gap`` lines apart (a transition inside a run of
         # unknown lines - unresolved or unreadable rings - could be anywhere in that run).
         idx_n = np.arange(nside)[:, None]
         last_cov = np.maximum.accumulate(np.where(covered & m[:, None], idx_n, -1), axis=0)
-        first_vis = np.minimum.accumulate(
-            np.where(v & m[:, None], idx_n, nside)[::-1], axis=0
-        )[::-1]
+        first_vis = np.minimum.accumulate(np.where(v & m[:, None], idx_n, nside)[::-1], axis=0)[::-1]
         lc = last_cov[np.maximum(bb - 1, 0), cols]
         fv = first_vis[bb, cols]
         bracket_ok = (lc >= 0) & (fv < nside) & (fv - lc <= gap)
@@ -700,11 +901,7 @@ class VisualSinkageEstimator:
         trans = np.where(good, th_at, np.nan)
         alo = np.maximum(0, a_k - kr)
         ahi = a_k + kr
-        a_ok = (
-            (a_k > 0)
-            & (ahi <= nside)
-            & ((c_m[np.minimum(ahi, nside)] - c_m[alo]) >= (np.minimum(ahi, nside) - alo))
-        )
+        a_ok = (a_k > 0) & (ahi <= nside) & ((c_m[np.minimum(ahi, nside)] - c_m[alo]) >= (np.minimum(ahi, nside) - alo))
         aa = np.clip(a_k, 1, nside - 1)
         starts = np.where(good & a_ok, 0.5 * (th[aa - 1] + th[aa]), np.nan)
         if not soil.any():
@@ -731,9 +928,7 @@ class VisualSinkageEstimator:
             st = st[-s.fit_rings :]
             if st.size:
                 rs = np.asarray(self.calib.ring_radii_m)[st]
-                pts = np.vstack(
-                    [pts, np.column_stack([sign * rs * np.sin(starts[st]), -rs * np.cos(starts[st])])]
-                )
+                pts = np.vstack([pts, np.column_stack([sign * rs * np.sin(starts[st]), -rs * np.cos(starts[st])])])
         angle, q_fit, pts_used = self._rim_intersection(pts, sign)
         if angle is not None and pts_used.shape[0] >= 2:
             # Evidence across lines: the fitted soil line must be a soil surface. (a) Not aimed
@@ -781,6 +976,7 @@ class VisualSinkageEstimator:
             paper,
             pts_used,
             trans,
+            _boundary_bulge(pts_used),
         )
 
     def _edge_ok(self, m: NDArray[np.bool_], i: int) -> bool:
@@ -789,9 +985,7 @@ class VisualSinkageEstimator:
         lo, hi = max(0, i - kr), i + kr
         return hi <= m.size and bool(m[lo:hi].all())
 
-    def _rim_intersection(
-        self, pts: NDArray[np.float64], sign: int
-    ) -> tuple[float | None, float, NDArray[np.float64]]:
+    def _rim_intersection(self, pts: NDArray[np.float64], sign: int) -> tuple[float | None, float, NDArray[np.float64]]:
         """Fit a line to soil-boundary points (wheel plane) and intersect it with r = R.
 
         Total least squares (principal axis of the points, closed form), one pass of
@@ -849,6 +1043,24 @@ class VisualSinkageEstimator:
         return float(ang), q_fit, np.array(used)
 
 
+def _boundary_bulge(pts: NDArray[np.float64]) -> float:
+    """Largest height (m) of an interior boundary point above the chord from the innermost to the
+    outermost point (wheel-plane up = +y); > 0 for a hump, NaN with fewer than 3 points."""
+    if pts.shape[0] < 3:
+        return float("nan")
+    rr = np.hypot(pts[:, 0], pts[:, 1])
+    p = pts[np.argsort(rr)]
+    a, b = p[0], p[-1]
+    d = b - a
+    ln = float(np.hypot(*d))
+    if ln <= 0:
+        return float("nan")
+    nrm = np.array([-d[1], d[0]]) / ln
+    if nrm[1] < 0:
+        nrm = -nrm
+    return float(np.max((p[1:-1] - a) @ nrm))
+
+
 def _hist_quantile(a: NDArray[np.uint8], qs: tuple[float, ...]) -> list[float]:
     """Quantiles of uint8 data via one 256-bin histogram (exact for integer data)."""
     h = cv2.calcHist([np.ascontiguousarray(a).reshape(-1, 1)], [0], None, [256], [0, 256]).ravel()
@@ -856,9 +1068,7 @@ def _hist_quantile(a: NDArray[np.uint8], qs: tuple[float, ...]) -> list[float]:
     return [float(np.searchsorted(c, q * c[-1])) for q in qs]
 
 
-def _best_interval(
-    g: NDArray[np.float32], amax: int
-) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float32]]:
+def _best_interval(g: NDArray[np.float32], amax: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float32]]:
     """Per column of ``g`` (N, K), the interval [a, b) with the largest sum, a <= amax.
 
     Returns ``a`` (K,), ``b`` (K,) and the sum (K,). Vectorised prefix-sum form of
