@@ -256,6 +256,7 @@ class CurrentIndicatorConfig:
     full_slip_shear: bool = True                  # I_max from the thrust reachable at 100 % slip (see docs)
     load_transfer: bool = True                    # wheel loads from the suspension lever rule at the IMU pitch
     terrain: tuple[tuple[str, TerrainTractionConfig], ...] = ()  # (soil name, entry) pairs: hashable
+    current_noise_a: float = 0.01                 # 1 sigma of a motor current reading (noise + ripple)
 
     def traction(self, soil_name: str) -> TerrainTractionConfig:
         """The terrain entry for ``soil_name`` (defaults where the soil is not listed)."""
@@ -452,7 +453,7 @@ def _current_cfg(d: Any, where: str, motor_ids: set[str]) -> CurrentIndicatorCon
     if not isinstance(d, dict):
         raise ConfigError(f"{where}: expected a table")
     _check_keys(d, {"delta_fraction", "c_theta_a_rad", "c_theta_a_deg", "membership", "max_traction_current_a",
-                    "min_sinkage_m", "full_slip_shear", "load_transfer", "terrain"}, where)
+                    "min_sinkage_m", "full_slip_shear", "load_transfer", "terrain", "current_noise_a"}, where)
     base = CurrentIndicatorConfig()
     if "c_theta_a_deg" in d:
         c_theta = number(d, "c_theta_a_deg", where, minimum=0.0) * 180.0 / math.pi  # A/deg -> A/rad
@@ -500,6 +501,8 @@ def _current_cfg(d: Any, where: str, motor_ids: set[str]) -> CurrentIndicatorCon
         full_slip_shear=_bool(d, "full_slip_shear", where, base.full_slip_shear),
         load_transfer=_bool(d, "load_transfer", where, base.load_transfer),
         terrain=tuple(sorted(terr_map.items())),
+        current_noise_a=number(d, "current_noise_a", where, default=base.current_noise_a, minimum=0.0,
+                               strict_min=True),
     )
 
 

@@ -31,7 +31,9 @@ def test_estimates_invert_the_model(rover, soil):
     per_motor = rng.uniform(-0.95, 0.95, (40, len(r.motors)))
     slip = per_motor @ ci._wheel_to_motor.T
     est, sinkage = ci.wheel_estimates(forward_currents(ci, slip, pitch, roll), pitch, roll)
-    np.testing.assert_allclose(est, slip, atol=2e-6)
+    ok = np.isfinite(est)
+    assert ok.mean() > 0.8                      # NaN only where the wheel's slip is unobservable
+    np.testing.assert_allclose(est[ok], slip[ok], atol=2e-6)
     assert np.all(sinkage > 0) and np.all(sinkage <= np.array([w.radius_m for w in r.wheels]))
 
 
@@ -52,8 +54,10 @@ def test_more_current_never_means_less_slip(i1, di, pitch):
     ci = CurrentIndicator(load_rover("fluffy"), load_soil("cmu_sandbox"))
     cur = np.array([np.full(6, i1), np.full(6, i1 + di)])
     est, _ = ci.wheel_estimates(cur, np.full(2, pitch))
-    assert np.all(est[1] >= est[0] - 1e-9)
-    assert np.all((-1.0 <= est) & (est <= 1.0))
+    ok = np.isfinite(est).all(axis=0)            # observability depends on the attitude, not the current
+    assert np.array_equal(np.isfinite(est[0]), np.isfinite(est[1]))
+    assert np.all(est[1, ok] >= est[0, ok] - 1e-9)
+    assert np.all((-1.0 <= est[:, ok]) & (est[:, ok] <= 1.0))
 
 
 def test_the_ci_status_carries_the_estimates_live_and_in_replay():
@@ -77,13 +81,16 @@ def test_the_ci_status_carries_the_estimates_live_and_in_replay():
         if isinstance(m, WheelStates):
             live_vals.append(dict(live.evaluate(m.stamp_s).indicators["current"].values))
     replayed = [dict(s.indicators["current"].values) for s in AwsMonitor(rover, soil).replay(msgs)]
-    assert replayed == live_vals
+    def same(a, b):   # NaN (an unobservable slip) equals NaN here
+        return a.keys() == b.keys() and all(x == b[k] or (np.isnan(x) and np.isnan(b[k])) for k, x in a.items())
+
+    assert len(replayed) == len(live_vals) and all(same(a, b) for a, b in zip(replayed, live_vals, strict=True))
     last = live_vals[-1]
     expect, sink = ci.wheel_estimates(msgs[-1].current_a[None, :], np.array([0.2 * 29 / 30]), np.array([0.01]))
     for j, wid in enumerate(rover.wheel_ids):
-        assert last[f"slip_{wid}"] == pytest.approx(expect[0, j], abs=1e-12)
+        assert last[f"slip_{wid}"] == pytest.approx(expect[0, j], abs=1e-12, nan_ok=True)
         assert last[f"sinkage_{wid}_m"] == pytest.approx(sink[0, j], abs=1e-15)
-    assert 0.5 < np.mean([last[f"slip_{w}"] for w in rover.wheel_ids]) < 1.0   # ~0.87 was driven
+    assert 0.5 < np.nanmean([last[f"slip_{w}"] for w in rover.wheel_ids]) < 1.0   # ~0.87 was driven
 
 
 def test_a_measured_imax_scales_the_model():
@@ -100,3 +107,23 @@ def test_a_measured_imax_scales_the_model():
     est, _ = ci.wheel_estimates(cur, pitch)
     np.testing.assert_allclose(est[0], 1.0, atol=1e-5)
     assert np.all((0.0 < est[1]) & (est[1] < 1.0))
+
+
+def test_a_lightly_loaded_wheel_has_no_slip_estimate():
+    """Fluffy climbing 17 deg: the lever rule leaves its front wheels ~2 N, so the current from no
+    thrust to full slip spans ~14 mA, about the current noise: NaN, not a number that swings
+    between -1 and 1. The centre and rear wheels keep their estimates; more noise hides more."""
+    from dataclasses import replace
+
+    r = load_rover("fluffy")
+    front = [r.wheel_ids.index(w) for w in ("fl", "fr")]
+    others = [i for i in range(6) if i not in front]
+    ci = CurrentIndicator(r, load_soil("cmu_sandbox"))
+    steep, flat = np.array([np.radians(17.0)]), np.zeros(1)
+    for pitch, front_ok in ((steep, False), (flat, True)):
+        est, _ = ci.wheel_estimates(forward_currents(ci, np.full((1, 6), 0.5), pitch), pitch)
+        assert np.all(np.isfinite(est[0, front]) == front_ok)
+        assert np.all(np.isfinite(est[0, others]))
+    noisy = CurrentIndicator(replace(r, current=replace(r.current, current_noise_a=0.1)), load_soil("cmu_sandbox"))
+    est, _ = noisy.wheel_estimates(forward_currents(noisy, np.full((1, 6), 0.5), flat), flat)
+    assert np.all(np.isnan(est))                # 0.1 A of noise: no wheel's slip is observable

@@ -44,6 +44,9 @@ __all__ = ["CurrentIndicator"]
 FloatArray = npt.NDArray[np.float64]
 
 
+SLIP_OBSERVABLE_SIGMAS = 5.0   # current span (no thrust -> full slip) needed for a slip estimate, in noise sigmas
+
+
 def _mobilised(x: FloatArray) -> FloatArray:
     """G(x) = 1 - (1 - e^-x) / x: the share of F_max a wheel mobilises at shear displacement ratio
     x = s l / K (Janosi-Hanamoto integrated over the contact length); G(0) = 0, increasing to 1."""
@@ -206,6 +209,9 @@ class CurrentIndicator:
         Returns
         -------
         slip (B, n_wheels) in [-1, 1], sinkage_m (B, n_wheels) [m], both in rover wheel order.
+        Slip is NaN for a wheel whose current from no thrust to full slip spans less than
+        ``SLIP_OBSERVABLE_SIGMAS`` times the config's ``current_noise_a`` (e.g. Fluffy's front
+        wheels on a steep climb, with ~2 N of load): its slip is not observable from its current.
         """
         cur = np.atleast_2d(np.asarray(current_a, dtype=np.float64))
         pitch = np.atleast_1d(np.asarray(pitch_rad, dtype=np.float64))
@@ -247,6 +253,11 @@ class CurrentIndicator:
             s_m = np.where(demand >= full, 1.0, 0.5 * (lo + hi))
             slip = s_m @ self._wheel_to_motor.T
         slip = slip * (sign @ self._wheel_to_motor.T)
+        # observable only where the current between no thrust and full slip spans at least
+        # SLIP_OBSERVABLE_SIGMAS current-noise sigmas (a lightly loaded wheel: NaN, not a guess)
+        span_a = ((capacity * mobilised) @ self._wheel_to_motor) * self._amps_per_nm[None, :]
+        observable = (span_a @ self._wheel_to_motor.T) >= SLIP_OBSERVABLE_SIGMAS * self.settings.current_noise_a
+        slip = np.where(observable, slip, np.nan)
         # the rigid-wheel model cannot sink a wheel deeper than its radius (deep snow under a Husky)
         return np.asarray(np.clip(slip, -1.0, 1.0), dtype=np.float64), np.asarray(np.minimum(z, self._radius),
                                                                                   dtype=np.float64)
