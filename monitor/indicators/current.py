@@ -178,8 +178,7 @@ class CurrentIndicator:
         length = r * theta1 * (1.0 + self.traction.rear_contact_ratio)                       # contact length
         f_max = self._width * length * self.soil.cohesion_pa + w_n * self._tan_phi            # Eq. 2
         jj = length / self.soil.shear_modulus_m                                               # s l / K at s = 1
-        safe = np.where(jj > 1e-12, jj, 1.0)
-        mobilised = np.where(jj > 1e-12, 1.0 - (1.0 - np.exp(-jj)) / safe, 0.5 * jj)
+        mobilised = _mobilised(jj)
         out = (w_n, z, length, f_max, mobilised)
         self._contact_cache = (key, out)
         return out
