@@ -164,6 +164,8 @@ class Daemon:
         self._rl = RateLimitedLog(config.log_interval_s, clock)
         # wheel state received (callback) -> its AWS status handed to the transport, last 2000
         self._processing_s: deque[float] = deque(maxlen=2000)
+        # the main thread's CPU time for the same span (the rest of it is waiting for a core/the GIL)
+        self._processing_cpu_s: deque[float] = deque(maxlen=2000)
         self._last_stamp: dict[str, float] = {}
         self._clock_offset: float | None = None    # wall - sensor time, from the latest wheel state
         self._last_wheel_wall: float | None = None
@@ -327,7 +329,10 @@ class Daemon:
                 batch = list(self._inbox)
                 self._inbox.clear()
             if batch:
+                cpu0 = time.thread_time()
                 self._process_batch(batch)
+                if batch[-1][0] == "wheels":
+                    self._processing_cpu_s.append(time.thread_time() - cpu0)
             self._watchdog()
 
     def stop(self) -> None:
@@ -542,6 +547,7 @@ class Daemon:
             "contact": contact,
             "counters": {"published": dict(self.published), "errors": dict(self.errors),
                          "processing_ms": _quantiles_ms(list(self._processing_s)),
+                         "processing_cpu_ms": _quantiles_ms(list(self._processing_cpu_s)),
                          "estimator_restarts": {k: r.restarts for k, r in (("vse", self._vse_runner),
                                                                           ("contact", self._contact_runner))
                                                 if r is not None}},
