@@ -257,6 +257,7 @@ class CurrentIndicatorConfig:
     load_transfer: bool = True                    # wheel loads from the suspension lever rule at the IMU pitch
     terrain: tuple[tuple[str, TerrainTractionConfig], ...] = ()  # (soil name, entry) pairs: hashable
     current_noise_a: float = 0.01                 # 1 sigma of a motor current reading (noise + ripple)
+    slip_threshold: float = 0.25                  # partial-slip test: a wheel slips above this slip ratio
 
     def traction(self, soil_name: str) -> TerrainTractionConfig:
         """The terrain entry for ``soil_name`` (defaults where the soil is not listed)."""
@@ -449,11 +450,19 @@ def _speed_memberships(d: Any, where: str, cls: type[Any]) -> Any:
                                             strict_min=True))
 
 
+def _slip_threshold(d: Mapping[str, Any], where: str, default: float) -> float:
+    v = number(d, "slip_threshold", where, default=default, minimum=0.0, strict_min=True, maximum=1.0)
+    if v >= 1.0:
+        raise ConfigError(f"{where}.slip_threshold: must be < 1, got {v}")
+    return v
+
+
 def _current_cfg(d: Any, where: str, motor_ids: set[str]) -> CurrentIndicatorConfig:
     if not isinstance(d, dict):
         raise ConfigError(f"{where}: expected a table")
     _check_keys(d, {"delta_fraction", "c_theta_a_rad", "c_theta_a_deg", "membership", "max_traction_current_a",
-                    "min_sinkage_m", "full_slip_shear", "load_transfer", "terrain", "current_noise_a"}, where)
+                    "min_sinkage_m", "full_slip_shear", "load_transfer", "terrain", "current_noise_a",
+                    "slip_threshold"}, where)
     base = CurrentIndicatorConfig()
     if "c_theta_a_deg" in d:
         c_theta = number(d, "c_theta_a_deg", where, minimum=0.0) * 180.0 / math.pi  # A/deg -> A/rad
@@ -503,6 +512,7 @@ def _current_cfg(d: Any, where: str, motor_ids: set[str]) -> CurrentIndicatorCon
         terrain=tuple(sorted(terr_map.items())),
         current_noise_a=number(d, "current_noise_a", where, default=base.current_noise_a, minimum=0.0,
                                strict_min=True),
+        slip_threshold=_slip_threshold(d, where, base.slip_threshold),
     )
 
 

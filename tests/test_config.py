@@ -71,6 +71,9 @@ def test_soil_degrees_converted():
         (lambda d: d["indicators"]["current"]["terrain"]["cmu_sandbox"].update(grip=1), "unknown key(s) grip"),
         (lambda d: d["indicators"]["current"]["terrain"].update(sand=3), "terrain.sand: expected a table"),
         (lambda d: d["indicators"]["current"].update(load_transfer="yes"), "load_transfer"),
+        (lambda d: d["indicators"]["current"].update(slip_threshold=0.0), "current.slip_threshold: must be > 0.0"),
+        (lambda d: d["indicators"]["current"].update(slip_threshold=1.0), "current.slip_threshold: must be < 1"),
+        (lambda d: d["indicators"]["current"].update(slip_threshold="25 %"), "slip_threshold: expected a number"),
     ],
 )
 def test_rover_validation_names_the_field(mutate, message):
@@ -85,6 +88,17 @@ def test_measured_imax_override():
     d["indicators"]["current"]["max_traction_current_a"] = {"cl": 0.5}
     r = rover_from_dict(d)
     assert r.current.max_traction_current_a == {"cl": 0.5}
+
+
+def test_slip_threshold_reaches_the_current_indicator():
+    from monitor.config import load_soil
+    from monitor.indicators.current import CurrentIndicator
+
+    d = _fluffy_dict()
+    assert d["indicators"]["current"]["slip_threshold"] == 0.25     # shipped, stated in the config
+    d["indicators"]["current"]["slip_threshold"] = 0.4
+    ci = CurrentIndicator(rover_from_dict(d, "fluffy"), load_soil("cmu_sandbox"))
+    assert ci.slip_threshold == 0.4
 
 
 def test_current_indicator_terrain_section(fluffy):

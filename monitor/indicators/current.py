@@ -25,10 +25,24 @@ Fuzzification: u = |I_max - I| / (dI + C_theta |theta|) (u <= 1 is the crisp
 condition); each motor's confidence falls piecewise-linearly from 1 at
 ``u_full`` through 0.5 at u = 1 to 0 at ``u_zero``; the CI confidence is the min
 over motors (the fuzzy AND of "all motors meet Eq. 4").
+
+Beyond the paper, partial slip (docs/indicators.md): Eq. 3-4 see only *total* slip, while an
+all-wheel slip of 25-60 % draws 56-87 % of I_max. The same contact model read the other way
+round gives each wheel's slip estimate s_k (:meth:`CurrentIndicator.wheel_estimates`, with
+Wong's shear displacement on the rigid wheel's arc) and its standard deviation sigma_k (the
+current noise ``current_noise_a`` through dI/ds, and the model's traction uncertainty). The
+partial-slip confidence is the min over the CI wheels with an observable estimate of
+P(slip_k > s_thr) = Phi((s_k - s_thr) / sigma_k) (0.5 at the crisp boundary s_k = s_thr);
+it says nothing (NaN) when fewer than half of the CI wheels are observable, leaves out wheels
+drawing more than Eq. 4's band above I_max (a current the soil model cannot explain), and runs
+only on terrains with a measured traction entry. The CI flags when Eq. 3-4 hold OR every
+observable CI wheel's estimate exceeds the threshold; its confidence is the max of the two parts
+(fuzzy OR), both published in the status values.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -39,12 +53,33 @@ from monitor.config import RoverConfig, SoilConfig
 from monitor.indicators import equations as eq
 from monitor.status import IndicatorStatus, Level
 
-__all__ = ["CurrentIndicator"]
+__all__ = ["CurrentIndicator", "DEFAULT_SLIP_THRESHOLD", "MODEL_TRACTION_REL_SIGMA", "MIN_OBSERVABLE_FRACTION"]
 
 FloatArray = npt.NDArray[np.float64]
 
 
 SLIP_OBSERVABLE_SIGMAS = 5.0   # current span (no thrust -> full slip) needed for a slip estimate, in noise sigmas
+# the slip above which a wheel counts as slipping in the partial-slip test: the AWS definition's
+# 25 % (Reina et al. 2006 define AWS by "all wheels slip"; 25 % is this project's reading of it).
+# A rover config sets it as ``[indicators.current] slip_threshold`` (the config's default is this value).
+DEFAULT_SLIP_THRESHOLD = 0.25
+# relative 1-sigma uncertainty of the model's traction capacity kappa F_max along a path: the
+# traction factors measured per motor (``slipmon calibrate-current``) on stalls at different places of
+# the sand spread 0.91-1.12 (sd ~0.05; the sand's shear strength varies between the wheel tracks),
+# while one calibration patch gives 0.975-1.001 (docs/indicators.md, "Calibration")
+MODEL_TRACTION_REL_SIGMA = 0.05
+MIN_OBSERVABLE_FRACTION = 0.5  # the partial-slip test needs at least this share of the CI wheels observable
+
+# the arc-shear tables: entry angles theta_1 on [_TH_MIN, pi/2]; the forward table on slips in [-1, 1],
+# the inverse one on shares q in [_Q_MIN, 1] (q = M(s) / M(1): a locked wheel is -1 / G, -1.3 to -2.5 for
+# Fluffy and the Husky; below _Q_MIN the slip is -1)
+_TH_MIN, _N_TH = 0.01, 97
+_N_S = 321
+_N_Q = 1025
+_Q_MIN = -3.0
+_S_STEP = 2.0 / (_N_S - 1)
+_Q_STEP = (1.0 - _Q_MIN) / (_N_Q - 1)
+_TH_STEP = (math.pi / 2 - _TH_MIN) / (_N_TH - 1)
 
 
 def _mobilised(x: FloatArray) -> FloatArray:
@@ -54,14 +89,71 @@ def _mobilised(x: FloatArray) -> FloatArray:
     return np.asarray(np.where(x > 1e-12, 1.0 - (1.0 - np.exp(-x)) / safe, 0.5 * x), dtype=np.float64)
 
 
-# G on a dense grid, for inverting it with np.interp (G is smooth and increasing: the linear
-# interpolation error of x is below 1e-6 relative on this grid)
-_X_TABLE = np.concatenate([np.linspace(0.0, 1.0, 2001)[:-1], np.geomspace(1.0, 1e4, 6001)])
-_G_TABLE = _mobilised(_X_TABLE)
+@functools.lru_cache(maxsize=16)
+def _arc_tables(radius_over_k: float, rear_ratio: float) -> tuple[FloatArray, FloatArray]:
+    """For one wheel geometry (R / K, rear ratio lambda): the arc-shear share normalised to 1 at full
+    slip, M(s, theta_1) / M(1, theta_1), on the (theta_1, slip) grid, shape (_N_TH, _N_S), and its
+    inverse, the slip at share q, on the (theta_1, q) grid, shape (_N_TH, _N_Q)."""
+    th = np.linspace(_TH_MIN, math.pi / 2, _N_TH)
+    fine = np.linspace(-1.0, 1.0, 2 * (_N_S - 1) + 1)
+    m = np.asarray(eq.arc_shear_mobilization(fine[None, :], th[:, None], radius_over_k, 1.0, rear_ratio,
+                                             n_points=65))
+    m = m / m[:, -1:]
+    q = np.linspace(_Q_MIN, 1.0, _N_Q)
+    inv = np.stack([np.interp(q, np.maximum.accumulate(row), fine) for row in m])   # below a row's range: -1
+    fwd = np.ascontiguousarray(m[:, ::2])
+    fwd.setflags(write=False)
+    inv.setflags(write=False)
+    return fwd, inv
+
+
+class _ArcShearTable:
+    """Wong's arc shear share (:func:`~monitor.indicators.equations.arc_shear_mobilization`),
+    normalised to 1 at full slip, tabulated for each distinct wheel geometry (rows of all
+    geometries laid one after the other): a forward bilinear lookup (share from slip) and an
+    inverse one (slip from share, with d slip / d share), both on uniform grids."""
+
+    def __init__(self, geometries: list[tuple[float, float]]) -> None:
+        tabs = [_arc_tables(rk, lam) for rk, lam in geometries]
+        self.fwd = np.concatenate([t[0] for t in tabs]).ravel()        # (G * _N_TH * _N_S,)
+        self.inv = np.concatenate([t[1] for t in tabs]).ravel()        # (G * _N_TH * _N_Q,)
+
+    @staticmethod
+    def _rows(base: npt.NDArray[np.intp], theta1: FloatArray) -> tuple[npt.NDArray[np.intp], FloatArray]:
+        pos = np.minimum(np.maximum((theta1 - _TH_MIN) * (1.0 / _TH_STEP), 0.0), _N_TH - 1.0)
+        k = np.minimum(pos.astype(np.intp), _N_TH - 2)
+        return base + k, pos - k
+
+    def forward(self, slip: FloatArray, base: npt.NDArray[np.intp], theta1: FloatArray) -> FloatArray:
+        """Normalised share at ``slip`` (clipped to [-1, 1]) and ``theta1`` (bilinear)."""
+        row, w = self._rows(base, theta1)
+        ps = (np.minimum(np.maximum(slip, -1.0), 1.0) + 1.0) * (1.0 / _S_STEP)
+        m = np.minimum(ps.astype(np.intp), _N_S - 2)
+        f = ps - m
+        i0 = row * _N_S + m
+        t = self.fwd
+        a = t[i0] + f * (t[i0 + 1] - t[i0])
+        b = t[i0 + _N_S] + f * (t[i0 + _N_S + 1] - t[i0 + _N_S])
+        return np.asarray(a + w * (b - a), dtype=np.float64)
+
+    def invert(self, q: FloatArray, base: npt.NDArray[np.intp], theta1: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Slip at normalised share ``q`` (clipped to [_Q_MIN, 1]) and ``theta1`` (bilinear), and
+        d slip / d share there (the slope of the grid cell, blended between the two rows)."""
+        row, w = self._rows(base, theta1)
+        pq = (np.minimum(np.maximum(q, _Q_MIN), 1.0) - _Q_MIN) * (1.0 / _Q_STEP)
+        m = np.minimum(pq.astype(np.intp), _N_Q - 2)
+        f = pq - m
+        i0 = row * _N_Q + m
+        t = self.inv
+        a0, a1, b0, b1 = t[i0], t[i0 + 1], t[i0 + _N_Q], t[i0 + _N_Q + 1]
+        da, db = a1 - a0, b1 - b0
+        a = a0 + f * da
+        s = a + w * (b0 + f * db - a)
+        return np.asarray(s, dtype=np.float64), np.asarray((da + w * (db - da)) * (1.0 / _Q_STEP), dtype=np.float64)
 
 
 class CurrentIndicator:
-    """The CI for one rover on one soil. Stateless."""
+    """The CI for one rover on one soil. Stateless (its caches hold only the last batch's results)."""
 
     name = "current"
 
@@ -108,12 +200,46 @@ class CurrentIndicator:
                                       for m in rover.motors])
         self._no_load_a = np.array([m.no_load_current_a for m in rover.motors])
         self._contact_cache: tuple[Any, Any] | None = None
-        self._estimate_cache: tuple[Any, Any, Any] | None = None
+        self._estimate_cache: tuple[Any, Any, Any, Any] | None = None
         self._last_attitude: tuple[Any, Any] | None = None
         self._single_wheel_motors = bool(np.all(self._wheel_to_motor.sum(axis=0) <= 1.0))
         membership = self.settings.membership
         self._u = np.array([membership[0], 1.0, membership[1]])
         self._mu = np.array([1.0, 0.5, 0.0])
+        # Wong's arc shear share per wheel geometry (R / K, lambda), rows laid end to end
+        lam = self.traction.rear_contact_ratio
+        geoms: list[tuple[float, float]] = []
+        base = []
+        for w in rover.wheels:
+            g = (w.radius_m / soil.shear_modulus_m, lam)
+            if g not in geoms:
+                geoms.append(g)
+            base.append(geoms.index(g) * _N_TH)
+        self._arc = _ArcShearTable(geoms)
+        self._arc_base = np.array(base, dtype=np.intp)
+        self._theta1_per_m = 1.0 / (self._radius * (1.0 + lam))        # theta_1 = l / (R (1 + lambda))
+        self._wheel_motor = np.array([rover.motor_ids.index(w.motor) for w in rover.wheels], dtype=np.intp)
+        self._nm_per_a = 1.0 / self._amps_per_nm
+        self._apn_w = self._amps_per_nm[self._wheel_motor]
+        # partial-slip test: the wheels of the included motors, the threshold, the observability quorum
+        self._ci_wheel = np.array([w.motor in self.motor_ids for w in rover.wheels], dtype=bool)
+        self._ci_wheel_idx = np.nonzero(self._ci_wheel)[0]
+        self._ci_wheel_col = np.array([self.motor_ids.index(rover.wheels[k].motor) for k in self._ci_wheel_idx],
+                                      dtype=np.intp)   # each CI wheel's column among the included motors
+        thr = float(self.settings.slip_threshold)
+        if not (math.isfinite(thr) and 0.0 < thr < 1.0):
+            raise ValueError(f"indicators.current.slip_threshold: must be in (0, 1), got {thr}")
+        self.slip_threshold = thr
+        # the partial-slip part reads the whole thrust-slip curve, whose scale kappa F_max is only
+        # known on a terrain with a measured traction entry ([indicators.current.terrain.<soil>],
+        # ``slipmon calibrate-current``); on an uncalibrated terrain it says nothing (Eq. 3-4 only)
+        self.partial_applicable = bool(self.applicable and soil.name in dict(self.settings.terrain))
+        self._partial_cache: tuple[Any, Any, Any] | None = None
+        from scipy.special import ndtr  # the standard normal CDF as one ufunc (imported here: a heavy module)
+
+        self._ndtr = ndtr
+        self._total_cache: tuple[Any, Any] | None = None
+        self._min_observed = max(1, math.ceil(MIN_OBSERVABLE_FRACTION * int(self._ci_wheel.sum())))
 
     def wheel_loads_n(self, pitch_rad: float | FloatArray = 0.0, roll_rad: float | FloatArray = 0.0) -> FloatArray:
         """Normal load W [N] of each wheel in rover order, shape (B, n_wheels).
@@ -168,7 +294,7 @@ class CurrentIndicator:
         I_max and the per-wheel estimates of the same sample share one computation."""
         key = (pitch.shape, pitch.tobytes(), roll.tobytes())
         if self._contact_cache is not None and self._contact_cache[0] == key:
-            return self._contact_cache[1]
+            return self._contact_cache[1]  # type: ignore[no-any-return]
         w_n = self.wheel_loads_n(pitch, roll)
         r = self._radius
         # Bekker static sinkage (x^e as exp(e log x): several times faster than a float power)
@@ -188,17 +314,23 @@ class CurrentIndicator:
         """Slip ratio and sinkage of every wheel from the motor currents and the attitude.
 
         The CI's own contact model, read the other way round: a wheel's thrust at slip s is the
-        Janosi-Hanamoto shear integrated over its contact length l (Wong, *Theory of Ground
-        Vehicles*, Eq. 2.56), F(s) = kappa F_max G(s l / K), G(x) = 1 - (1 - e^-x) / x, and the
-        motor's current gives the thrust, F r = (I - I_0) N eta k_t summed over the motor's
-        wheels. Solving for s gives the slip (negative for a braking torque); a current at or
-        above the full-slip value gives s = +-1 (the wheel spins; the CI's Eq. 3 case). This is
-        the "shear stress-shear displacement relationship" route to quantitative slippage that
-        Reina et al. cite ([17]); it inherits the model's assumptions (static Bekker sinkage,
-        rigid wheel, no rolling-resistance torque) and the current noise, and is scored against
-        ground truth by ``slipmon evaluate``. Motors with a measured ``max_traction_current_a``
-        scale the model's F_max to that current. Sinkage: the static Bekker sinkage z under the
-        wheel's load, at most R (no slip-sinkage: a lower bound on a slipping wheel).
+        Janosi-Hanamoto shear over its contact arc, F(s) = kappa F_max M(s, theta_1), with the
+        shear displacement of a rigid wheel on its arc, j = R [(theta_1 - theta) - (1 - s)
+        (sin theta_1 - sin theta)] (Wong & Reece 1967; Wong, *Theory of Ground Vehicles*, Eq. 2.55;
+        :func:`~monitor.indicators.equations.arc_shear_mobilization`), and the motor's current
+        gives the torque, F r = (I - I_0) N eta k_t summed over the motor's wheels. At full slip
+        M equals the Janosi-Hanamoto share G(l / K) of I_max exactly; below it the arc term is the
+        shear a deep-sunk wheel puts into the soil even at zero slip, which carries the torque of
+        the compaction resistance (without it the estimate read ~0.07 high on flat sand). Solving
+        for s gives the slip (negative for a torque below the free-rolling one: a skidding
+        wheel); a current at or above the full-slip value gives s = 1 (the wheel spins; the CI's
+        Eq. 3 case). This is the "shear stress-shear displacement relationship" route to
+        quantitative slippage that Reina et al. cite ([17]); it inherits the model's assumptions
+        (static Bekker sinkage, rigid wheel, shear strength uniform along the arc) and the current
+        noise, and is scored against ground truth by ``slipmon evaluate``. Motors with a measured
+        ``max_traction_current_a`` scale the model's F_max to that current. Sinkage: the static
+        Bekker sinkage z under the wheel's load, at most R (no slip-sinkage: a lower bound on a
+        slipping wheel).
 
         Parameters
         ----------
@@ -211,6 +343,19 @@ class CurrentIndicator:
         Slip is NaN for a wheel whose current from no thrust to full slip spans less than
         ``SLIP_OBSERVABLE_SIGMAS`` times the config's ``current_noise_a`` (e.g. Fluffy's front
         wheels on a steep climb, with ~2 N of load): its slip is not observable from its current.
+        """
+        slip, sinkage, _ = self.wheel_estimates_with_sigma(current_a, pitch_rad, roll_rad)
+        return slip, sinkage
+
+    def wheel_estimates_with_sigma(self, current_a: FloatArray, pitch_rad: FloatArray,
+                                   roll_rad: FloatArray | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`wheel_estimates` and each slip estimate's standard deviation, (B, n_wheels) each.
+
+        sigma^2 = (sigma_I / (dI/ds))^2 + (delta T / (dT/ds))^2: the current reading's noise
+        (``current_noise_a``) through the slope of the motor's current over slip at the estimate,
+        and the model's relative traction uncertainty delta = ``MODEL_TRACTION_REL_SIGMA`` on the
+        torque T the estimate stands for (a wrong capacity kappa F_max moves the share T / capacity
+        by delta). NaN where the slip is NaN.
         """
         cur = np.atleast_2d(np.asarray(current_a, dtype=np.float64))
         pitch = np.atleast_1d(np.asarray(pitch_rad, dtype=np.float64))
@@ -226,40 +371,105 @@ class CurrentIndicator:
             capacity = wheel_scale * f_max * self._radius
         else:
             capacity = (self.traction.traction_factor * self._radius) * f_max   # kappa F_max r per wheel [N m]
-        torque = (cur - self._no_load_a[None, :]) / self._amps_per_nm[None, :]   # motor torque at the wheels
-        jj = np.maximum(length / self.soil.shear_modulus_m, 1e-12)
-        sign = np.sign(torque)
-        demand = np.abs(torque)
+        full_w = capacity * mobilised                                   # torque at full slip per wheel [N m]
+        theta1 = length * self._theta1_per_m
+        torque = (cur - self._no_load_a) * self._nm_per_a               # motor torque at the wheels [N m]
+        noise = self.settings.current_noise_a
         if self._single_wheel_motors:
-            # one wheel per motor: G(s jj) = T / (kappa F_max r), inverted on a table of G
-            t_w = demand @ self._wheel_to_motor.T
-            ratio = np.where(capacity > 0, t_w / np.where(capacity > 0, capacity, 1.0), np.inf)
-            g_full = mobilised
-            x = np.interp(np.minimum(ratio, g_full), _G_TABLE, _X_TABLE)
-            slip = np.where(ratio >= g_full, 1.0, np.minimum(x / jj, 1.0))
+            # one wheel per motor: M(s, theta_1) / M(1, theta_1) = T / (kappa F_max r G), on the inverse table
+            t_w = torque[:, self._wheel_motor]
+            span_w = full_w * self._apn_w                               # current from no thrust to full slip [A]
+            loaded = full_w > 0                                         # (an unloaded wheel: NaN below)
+            q = np.where(loaded, t_w / np.where(loaded, full_w, 1.0), 0.0)
+            slip, ds_dq = self._arc.invert(q, self._arc_base, theta1)
+            slip = np.where(q >= 1.0, 1.0, slip)
+            # the share's uncertainty: the reading's noise over the current span, and the capacity's
+            # relative uncertainty on the share itself
+            sigma = np.maximum(ds_dq, 1e-9) * np.hypot(noise / np.where(loaded, span_w, 1.0),
+                                     MODEL_TRACTION_REL_SIGMA * np.minimum(np.abs(q), 1.0))
         else:
-            # several wheels per motor (skid-steer): sum_i cap_i G(s jj_i) = T, s by bisection
-            lo = np.zeros_like(demand)
-            hi = np.ones_like(demand)
-            full = (capacity * mobilised) @ self._wheel_to_motor
-            for _ in range(40):
+            # several wheels per motor (skid-steer): sum_i full_i M(s, theta_1,i) = T, s by bisection
+            lo = np.full(torque.shape, -1.0)
+            hi = np.ones_like(torque)
+            full_m = full_w @ self._wheel_to_motor
+            for _ in range(42):
                 mid = 0.5 * (lo + hi)
-                s_w = mid @ self._wheel_to_motor.T
-                got = (capacity * _mobilised(s_w * jj)) @ self._wheel_to_motor
-                below = got < demand
+                got = (full_w * self._arc.forward(mid[:, self._wheel_motor], self._arc_base, theta1)
+                       ) @ self._wheel_to_motor
+                below = got < torque
                 lo = np.where(below, mid, lo)
                 hi = np.where(below, hi, mid)
-            s_m = np.where(demand >= full, 1.0, 0.5 * (lo + hi))
-            slip = s_m @ self._wheel_to_motor.T
-        slip = slip * (sign @ self._wheel_to_motor.T)
+            s_m = np.where(torque >= full_m, 1.0, 0.5 * (lo + hi))
+            slip = s_m[:, self._wheel_motor]
+            h = 1e-3
+            s_up, s_dn = np.minimum(slip + h, 1.0), np.maximum(slip - h, -1.0)
+            d_w = (self._arc.forward(s_up, self._arc_base, theta1)
+                   - self._arc.forward(s_dn, self._arc_base, theta1)) / (s_up - s_dn)
+            dt_ds = ((full_w * d_w) @ self._wheel_to_motor)[:, self._wheel_motor]         # dT/ds per motor
+            t_model = ((full_w * self._arc.forward(slip, self._arc_base, theta1)) @ self._wheel_to_motor
+                       )[:, self._wheel_motor]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                sigma = np.hypot(noise / (self._apn_w * dt_ds), MODEL_TRACTION_REL_SIGMA * np.abs(t_model) / dt_ds)
+            span_w = full_m[:, self._wheel_motor] * self._apn_w
         # observable only where the current between no thrust and full slip spans at least
         # SLIP_OBSERVABLE_SIGMAS current-noise sigmas (a lightly loaded wheel: NaN, not a guess)
-        span_a = ((capacity * mobilised) @ self._wheel_to_motor) * self._amps_per_nm[None, :]
-        observable = (span_a @ self._wheel_to_motor.T) >= SLIP_OBSERVABLE_SIGMAS * self.settings.current_noise_a
-        slip = np.where(observable, slip, np.nan)
+        observable = span_w >= SLIP_OBSERVABLE_SIGMAS * noise
+        slip = np.where(observable, np.minimum(np.maximum(slip, -1.0), 1.0), np.nan)
+        sigma = np.where(observable, sigma, np.nan)
         # the rigid-wheel model cannot sink a wheel deeper than its radius (deep snow under a Husky)
-        return np.asarray(np.clip(slip, -1.0, 1.0), dtype=np.float64), np.asarray(np.minimum(z, self._radius),
-                                                                                  dtype=np.float64)
+        return (np.asarray(slip, dtype=np.float64), np.asarray(np.minimum(z, self._radius), dtype=np.float64),
+                np.asarray(sigma, dtype=np.float64))
+
+    def partial_slip_confidence(self, slip: FloatArray, sigma: FloatArray,
+                                excluded: npt.NDArray[np.bool_] | None = None
+                                ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.intp]]:
+        """The partial-slip part of the CI from per-wheel slip estimates (beyond the paper).
+
+        Per CI wheel (a wheel of an included motor) with an observable estimate, the confidence
+        that it slips more than the threshold s_thr (:attr:`slip_threshold`),
+        c_k = Phi((s_k - s_thr) / sigma_k) (a Gaussian estimate error; 0.5 at s_k = s_thr, a
+        step where sigma_k = 0); the part's confidence is the min over those wheels (the fuzzy
+        AND of "every wheel slips") and it flags when every one of them has s_k > s_thr. With
+        fewer than ``MIN_OBSERVABLE_FRACTION`` of the CI wheels observable it says nothing:
+        confidence NaN, no flag (never a "gripping" made of unobservable wheels).
+
+        Parameters
+        ----------
+        slip, sigma : (B, n_wheels) slip estimates and their standard deviations (NaN: unobservable).
+        excluded : (B, n_wheels) bool, wheels to treat as unobservable (optional): :meth:`confidences`
+            passes the wheels whose motor draws more than Eq. 4's band above I_max, a current the
+            soil model cannot explain (a wheel against an obstacle, not a slipping one).
+
+        Returns
+        -------
+        confidence (B,) in [0, 1] or NaN, flag (B,) bool, number of observable CI wheels (B,).
+        """
+        s = np.atleast_2d(np.asarray(slip, dtype=np.float64))[:, self._ci_wheel_idx]
+        sd = np.atleast_2d(np.asarray(sigma, dtype=np.float64))[:, self._ci_wheel_idx]
+        if np.any(sd < 0):
+            raise ValueError("sigma: must be >= 0 (or NaN)")
+        excl = None if excluded is None else np.atleast_2d(np.asarray(excluded, dtype=bool))[:, self._ci_wheel_idx]
+        excess = s - self.slip_threshold
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(excess == 0.0, 0.0, excess / sd)           # sigma = 0: +-inf, a step
+        return self._partial_from(s, sd, z, excl)
+
+    def _partial_from(self, s: FloatArray, sd: FloatArray, z: FloatArray | None, excl: npt.NDArray[np.bool_] | None
+                      ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.intp]]:
+        """:meth:`partial_slip_confidence` on the CI wheels' columns (B, n_ci_wheels); ``z``:
+        (s - s_thr) / sigma, computed here when None (sigma > 0 or NaN, as the estimates give)."""
+        if z is None:
+            z = (s - self.slip_threshold) / sd                      # NaN where s or sigma is NaN
+        if excl is not None:
+            z = np.where(excl, np.nan, z)
+        obs = z == z
+        # Phi is increasing: the min over the wheels of Phi(z_k) is Phi(min z_k)
+        z_min = np.fmin.reduce(z, axis=-1)
+        n_obs = np.add.reduce(obs, axis=-1)
+        enough = n_obs >= self._min_observed
+        conf = self._ndtr(np.where(enough, z_min, np.nan))
+        flag = enough & (z_min > 0.0)
+        return np.asarray(conf, dtype=np.float64), np.asarray(flag, dtype=np.bool_), np.asarray(n_obs, dtype=np.intp)
 
     def margins(self, current_a: FloatArray, pitch_rad: FloatArray, i_max_a: FloatArray) -> FloatArray:
         """u per motor: currents (B, n_all_motors) in rover motor order, pitch (B,), I_max (B, n_incl)."""
@@ -270,26 +480,60 @@ class CurrentIndicator:
     def membership(self, u: FloatArray) -> FloatArray:
         return np.asarray(np.interp(u, self._u, self._mu), dtype=np.float64)
 
-    def confidences(self, current_a: FloatArray, pitch_rad: FloatArray,
-                    i_max_a: FloatArray) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
-        """Batch: returns confidence (B,), flag (B,) bool, margins u (B, n_incl)."""
-        u = self.margins(current_a, pitch_rad, i_max_a)
-        conf = np.min(self.membership(u), axis=-1)
-        return conf, np.all(u <= 1.0, axis=-1), u
+    def confidences(self, current_a: FloatArray, pitch_rad: FloatArray, i_max_a: FloatArray,
+                    roll_rad: FloatArray | None = None) -> tuple[FloatArray, npt.NDArray[np.bool_], FloatArray]:
+        """Batch: returns confidence (B,), flag (B,) bool, margins u (B, n_incl).
 
-    def _batch_estimates(self, current_a: FloatArray, pitch: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """:meth:`wheel_estimates` of a whole batch, computed once for the batch's rows (the arrays
-        the caller passes to :meth:`status_from` row by row; the roll is the one given to the
-        last :meth:`max_traction_current_a` call for the same pitch array)."""
-        c = self._estimate_cache
+        Flag: Eq. 3-4 hold for every included motor (total slip) OR the partial-slip test
+        (:meth:`partial_slip_confidence`, on a calibrated terrain); confidence: the max of the two
+        parts' confidences (the partial one where it says something). ``roll_rad``: the roll of
+        the rows (default: the roll of the last :meth:`max_traction_current_a` call for this pitch
+        array, else 0).
+        """
+        u = self.margins(current_a, pitch_rad, i_max_a)
+        total = np.minimum.reduce(self.membership(u), axis=-1)
+        total_flag = np.logical_and.reduce(u <= 1.0, axis=-1)
+        self._total_cache = (u, total)
+        if not self.partial_applicable:
+            return total, total_flag, u
+        p_conf, p_flag, _ = self._partial(current_a, pitch_rad, u, i_max_a, roll_rad)
+        conf = np.where(np.isnan(p_conf), total, np.maximum(total, p_conf))
+        return np.asarray(conf, dtype=np.float64), total_flag | p_flag, u
+
+    def _partial(self, current_a: FloatArray, pitch: FloatArray, u: FloatArray, i_max_a: FloatArray,
+                 roll_rad: FloatArray | None = None
+                 ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.intp]]:
+        """The partial-slip part of a batch (cached for the same current and pitch arrays)."""
+        c = self._partial_cache
         if c is not None and c[0] is current_a and c[1] is pitch:
             return c[2]  # type: ignore[no-any-return]
-        last = self._last_attitude
-        roll = None
-        if last is not None and last[0] is pitch and np.shape(last[1]) == np.shape(pitch):
-            roll = np.asarray(last[1], dtype=np.float64)
-        est = self.wheel_estimates(current_a, pitch, roll)
-        self._estimate_cache = (current_a, pitch, est)
+        if not self.partial_applicable:
+            n = np.atleast_2d(current_a).shape[0]
+            out = (np.full(n, np.nan), np.zeros(n, dtype=bool), np.zeros(n, dtype=np.intp))
+        else:
+            slip, _, sigma = self._batch_estimates(current_a, pitch, roll_rad)
+            above = (u > 1.0) & (current_a[..., self._motor_index] > i_max_a)       # (B, n_incl) motors
+            out = self._partial_from(slip[:, self._ci_wheel_idx], sigma[:, self._ci_wheel_idx], None,
+                                     above[:, self._ci_wheel_col])
+        self._partial_cache = (current_a, pitch, out)
+        return out
+
+    def _batch_estimates(self, current_a: FloatArray, pitch: FloatArray, roll_rad: FloatArray | None = None
+                         ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`wheel_estimates_with_sigma` of a whole batch, computed once for the batch's rows
+        (the arrays the caller passes to :meth:`confidences` and :meth:`status_from` row by row;
+        without ``roll_rad`` the roll is the one given to the last :meth:`max_traction_current_a`
+        call for the same pitch array)."""
+        c = self._estimate_cache
+        if c is not None and c[0] is current_a and c[1] is pitch and (roll_rad is None or c[2] is roll_rad):
+            return c[3]  # type: ignore[no-any-return]
+        roll = roll_rad
+        if roll is None:
+            last = self._last_attitude
+            if last is not None and last[0] is pitch and np.shape(last[1]) == np.shape(pitch):
+                roll = np.asarray(last[1], dtype=np.float64)
+        est = self.wheel_estimates_with_sigma(current_a, pitch, roll)
+        self._estimate_cache = (current_a, pitch, roll_rad, est)
         return est
 
     def status_from(self, i: int, conf: FloatArray, flag: npt.NDArray[np.bool_], u: FloatArray,
@@ -300,8 +544,15 @@ class CurrentIndicator:
             values[f"current_{m}_a"] = float(current_a[i, self._motor_index[j]])
             values[f"i_max_{m}_a"] = float(i_max_a[i, j])
             values[f"margin_{m}"] = float(u[i, j])
+        # the two parts of the flag: Eq. 3-4 (total slip) and the per-wheel estimates (partial slip)
+        p_conf, _, n_obs = self._partial(current_a, pitch, u, i_max_a)
+        tc = self._total_cache
+        total = tc[1] if tc is not None and tc[0] is u else np.minimum.reduce(self.membership(u), axis=-1)
+        values["total_slip_confidence"] = float(total[i])
+        values["partial_slip_confidence"] = float(p_conf[i])
+        values["partial_slip_wheels"] = float(n_obs[i])
+        slip, sinkage, _ = self._batch_estimates(current_a, pitch)
         # per-wheel slip and sinkage from the same contact model (scored by slipmon evaluate)
-        slip, sinkage = self._batch_estimates(current_a, pitch)
         for k, wid in enumerate(self.rover.wheel_ids):
             values[f"slip_{wid}"] = float(slip[i, k])
             values[f"sinkage_{wid}_m"] = float(sinkage[i, k])
@@ -322,5 +573,6 @@ class CurrentIndicator:
             raise ValueError("pitch_rad/roll_rad: non-finite value (NaN or inf)")
         pitch, roll = np.array([pitch_rad]), np.array([roll_rad])
         imax = self.max_traction_current_a(pitch, roll).reshape(1, -1)
-        conf, flag, u = self.confidences(cur[None, :], pitch, imax)
-        return self.status_from(0, conf, flag, u, cur[None, :], imax, pitch, stamp_s)
+        rows = cur[None, :]
+        conf, flag, u = self.confidences(rows, pitch, imax)
+        return self.status_from(0, conf, flag, u, rows, imax, pitch, stamp_s)

@@ -23,6 +23,7 @@ __all__ = [
     "suspension_loads_n",
     "max_tractive_force",
     "shear_mobilization",
+    "arc_shear_mobilization",
     "max_traction_current",
     "current_slip_margin",
 ]
@@ -245,6 +246,62 @@ def shear_mobilization(slip: ArrayLike, contact_length_m: ArrayLike, shear_modul
     with np.errstate(divide="ignore", invalid="ignore"):
         frac = np.where(j > 1e-12, 1.0 - (1.0 - np.exp(-j)) / np.where(j > 1e-12, j, 1.0), 0.5 * j)
     return _out(frac)
+
+
+def arc_shear_mobilization(slip: ArrayLike, theta1_rad: ArrayLike, radius_m: float, shear_modulus_m: float,
+                           rear_ratio: float = 0.0, n_points: int = 257) -> ArrayLike:
+    """Share of F_max a rigid wheel mobilises at slip ``slip``, with Wong's shear displacement on the arc.
+
+    Along the contact arc, from the entry angle theta_1 to the rear angle theta_2 = -lambda
+    theta_1, a rigid wheel shears the soil by (Wong & Reece 1967; Wong 2001, Eq. 2.55)
+
+        j(theta) = R [(theta_1 - theta) - (1 - i)(sin theta_1 - sin theta)],
+
+    which for a shallow contact (small theta_1) is i R (theta_1 - theta), the linear
+    displacement behind :func:`shear_mobilization`. The second term is the arc longer than
+    its chord: a wheel sunk deep (theta_1 of 0.6-0.8 rad, Fluffy on the CMU sand) shears the
+    soil even at zero slip, and that shear carries the torque that overcomes the compaction
+    resistance. With the shear strength taken uniform along the arc (as Eq. 2's F_max does),
+    tau = tau_max sign(j) (1 - exp(-|j| / K)) averaged over the arc:
+
+        F(i) / F_max = 1 / (theta_1 (1 + lambda)) int_{theta_2}^{theta_1} sign(j) (1 - e^{-|j|/K}) dtheta.
+
+    Skidding (i < 0) uses Wong's kinematic ratio v / (R omega) = 1 / (1 + i) in place of
+    1 - i; i = -1 (locked wheel) gives -1. At i = 1 it equals :func:`shear_mobilization` at
+    s = 1 exactly (the displacement is linear then). Trapezoidal rule on ``n_points`` angles
+    (the reference the current indicator's table is tested against).
+
+    Parameters
+    ----------
+    slip : Wong's slip in [-1, 1], broadcast against ``theta1_rad``.
+    theta1_rad : entry angle(s) [rad], in (0, pi/2].
+    radius_m, shear_modulus_m : wheel radius R and Janosi-Hanamoto shear modulus K [m].
+    rear_ratio : lambda in [0, 1).
+    """
+    s = _finite("slip", slip)
+    th1 = _finite("theta1_rad", theta1_rad)
+    r = float(_positive("radius_m", radius_m))
+    k = float(_positive("shear_modulus_m", shear_modulus_m))
+    lam = float(_finite("rear_ratio", rear_ratio))
+    if np.any(s < -1) or np.any(s > 1):
+        raise ValueError(f"slip: must be in [-1, 1], got {slip}")
+    if np.any(th1 <= 0) or np.any(th1 > math.pi / 2):
+        raise ValueError(f"theta1_rad: must be in (0, pi/2], got {theta1_rad}")
+    if not 0.0 <= lam < 1.0:
+        raise ValueError(f"rear_ratio: must be in [0, 1), got {lam}")
+    if n_points < 3:
+        raise ValueError(f"n_points: must be >= 3, got {n_points}")
+    shape = np.broadcast_shapes(s.shape, th1.shape)
+    # kinematic ratio v / (R omega); a locked wheel (s = -1) is set to -1 at the end
+    rho = np.where(s >= 0, 1.0 - s, 1.0 / np.maximum(1.0 + s, 1e-12))[..., None]
+    frac = np.linspace(1.0, -lam, n_points)                       # theta / theta_1, entry to exit
+    th = th1[..., None] * frac                                     # the geometry: th1's shape only
+    arc = (r / k) * (th1[..., None] - th)                          # R (theta_1 - theta) / K
+    chord = (r / k) * (np.sin(th1[..., None]) - np.sin(th))         # R (sin theta_1 - sin theta) / K
+    jk = arc - rho * chord                                         # j / K, broadcast over the slips
+    tau = np.copysign(-np.expm1(-np.abs(jk)), jk)
+    mean = (tau.sum(axis=-1) - 0.5 * (tau[..., 0] + tau[..., -1])) / (n_points - 1)
+    return _out(np.where(np.broadcast_to(s, shape) <= -1.0, -1.0, np.broadcast_to(mean, shape)))
 
 
 def max_traction_current(wheel_force_n: ArrayLike, radius_m: float, gear_ratio: float,
