@@ -343,8 +343,8 @@ def _motor(d: Mapping[str, Any], where: str, default: Mapping[str, Any] | None =
 def rover_from_dict(d: Mapping[str, Any], source: str = "<rover>") -> RoverConfig:
     """Build and validate a :class:`RoverConfig` from parsed TOML."""
     _check_keys(d, {"name", "description", "mass_kg", "sample_period_s", "track_width_m",
-                    "effective_track_width_m", "imu_sample_period_s", "motor", "motors", "wheels", "indicators", "smoothing",
-                    "source"}, source)
+                    "effective_track_width_m", "imu_sample_period_s", "motor", "motors", "wheels", "indicators",
+                    "smoothing", "source"}, source)
     name = _str(d, "name", source)
     mass = number(d, "mass_kg", source, minimum=0.0, strict_min=True)
     period = number(d, "sample_period_s", source, minimum=0.0, strict_min=True)
@@ -428,7 +428,8 @@ def rover_from_dict(d: Mapping[str, Any], source: str = "<rover>") -> RoverConfi
     cur = _current_cfg(ind.get("current", {}), f"{source}.indicators.current", {m.id for m in motors})
     smo = _smoothing_cfg(d.get("smoothing", {}), f"{source}.smoothing")
     return RoverConfig(name=name, description=str(d.get("description", "")), mass_kg=mass,
-                       sample_period_s=period, imu_sample_period_s=imu_period, track_width_m=b, effective_track_width_m=b_eff,
+                       sample_period_s=period, imu_sample_period_s=imu_period, track_width_m=b,
+                       effective_track_width_m=b_eff,
                        wheels=tuple(wheels), motors=tuple(motors), encoder=enc, gyro=gyr, current=cur,
                        smoothing=smo)
 

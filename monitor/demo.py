@@ -96,8 +96,11 @@ def _builtin_drive(rover: str, soil: str, duration_s: float, slope_deg: float, s
     return desc, str(rover), str(soil), msgs, truth
 
 
+_Messages = list[tuple[str, float, dict[str, Any]]]
+
+
 def _world_drive(name: str, duration_s: float,
-                 seed: int | None) -> tuple[str, str, str, list[tuple[str, float, dict[str, Any]]], dict[float, _Truth]]:
+                 seed: int | None) -> tuple[str, str, str, _Messages, dict[float, _Truth]]:
     import dataclasses
 
     from monitor.sim.scenario import load_scenario
@@ -120,7 +123,8 @@ def _world_drive(name: str, duration_s: float,
         msgs.append((tail, stamp, d))
     for t, parts in pending.items():
         slips = parts.get("wheels", {}).get("slip", [0.0])
-        truth[t] = _Truth(bool(parts.get("aws", {}).get("aws", False)), float(parts.get("pose", {}).get("pitch_rad", 0.0)),
+        truth[t] = _Truth(bool(parts.get("aws", {}).get("aws", False)),
+                          float(parts.get("pose", {}).get("pitch_rad", 0.0)),
                           float(sum(slips) / max(len(slips), 1)))
     rover_toml, soil_toml = _config_files(sc)
     return f"world scenario {sc.name}: {sc.description}", rover_toml, soil_toml, msgs, truth

@@ -13,8 +13,8 @@ import sys
 import time
 
 import pytest
-
 from conftest import REPO
+
 from monitor.demo import free_port
 
 zenoh = pytest.importorskip("zenoh")

@@ -46,7 +46,8 @@ def _cmd(args: argparse.Namespace) -> int:
     print(f"  mass {rover.mass_kg} kg, track {rover.track_width_m} m (Eq. 1 uses {rover.effective_track_width_m} m), "
           f"wheel period {rover.sample_period_s} s")
     for w in rover.wheels:
-        print(f"  wheel {w.id:<3} {w.side:<5} {w.axle:<6} motor {w.motor:<5} R {w.radius_m} m  load {w.load_fraction:.2f}"
+        print(f"  wheel {w.id:<3} {w.side:<5} {w.axle:<6} motor {w.motor:<5} R {w.radius_m} m  "
+              f"load {w.load_fraction:.2f}"
               f"{'  steerable' if w.steerable else ''}{'' if w.current_indicator else '  (excluded from CI)'}")
     for name, d in info["indicators"].items():  # type: ignore[attr-defined]
         state = "applicable" if d["applicable"] else f"NOT APPLICABLE: {d['reason']}"

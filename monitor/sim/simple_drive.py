@@ -79,8 +79,10 @@ def _thrust_fraction(slip: FloatArray, length_m: FloatArray, k_m: float) -> Floa
     return 1.0 - (1.0 - np.exp(-j)) / j
 
 
-def simulate_simple_drive(rover: RoverConfig, soil: SoilConfig, drive: SimpleDrive = SimpleDrive()) -> list[DriveSample]:
-    """Run the built-in drive; deterministic for a given seed."""
+def simulate_simple_drive(rover: RoverConfig, soil: SoilConfig,
+                          drive: SimpleDrive | None = None) -> list[DriveSample]:
+    """Run the built-in drive (default: ``SimpleDrive()``); deterministic for a given seed."""
+    drive = SimpleDrive() if drive is None else drive
     rng = np.random.default_rng(drive.seed)
     dt = rover.sample_period_s
     imu_dt = drive.imu_period_s or rover.imu_sample_period_s
@@ -125,7 +127,9 @@ def simulate_simple_drive(rover: RoverConfig, soil: SoilConfig, drive: SimpleDri
                 depth = max(depth, z[i])
         demand = rover.weight_n * math.sin(theta) + float(np.sum(r_c))
 
-        def total(s: float, f_max: FloatArray = np.asarray(f_max), length: FloatArray = length) -> float:
+        f_max_now = np.asarray(f_max)
+
+        def total(s: float, f_max: FloatArray = f_max_now, length: FloatArray = length) -> float:
             return float(np.sum(f_max * _thrust_fraction(np.full(len(radius), s), length, k_shear)))
 
         if demand <= 0:
