@@ -41,12 +41,17 @@ Steps, all vectorised (OpenCV + numpy; no Python loop over pixels or lines):
    with the rim circle r = R, which gives the contact angles to a fraction of the ring
    pitch instead of the paper's one-pitch resolution; the extrapolation to the rim and a
    hump of the boundary (the silhouette of a mound or rock in front of the face) set part
-   of the confidence.
+   of the confidence. A ring's covered arc never spans a long run of lines where that ring
+   is seen (a straight soil line covers a ring on one arc); a sliver of soil on one ring is
+   read as a chord of that ring (its two ends, or its end and the other end of its arc on
+   the exit side); the rings cut on both sides each predict the entry contact, and their
+   disagreement (an occluder hiding one side) lowers the confidence.
 4. Sinkage from the entry angle, a confidence in [0, 1] and a level with a reason.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -91,6 +96,12 @@ _BOX_MIN_ATTENUATION = 0.3
 _BLUR_NSIG, _BLUR_DSIG = 13, 0.2
 _HUMP_FREE_PCT_R = 1.0
 _HUMP_SCALE_PCT_R = 1.5
+# Spread of the entry contacts given by the rings covered on both sides (% R of sinkage)
+# accepted without penalty (a bent or sagging soil line), and the scale of the penalty.
+_SPREAD_FREE_PCT_R = 6.0
+_SPREAD_SCALE_PCT_R = 3.0
+# A ring seen on this many consecutive degrees splits its covered arcs (see ``_side``).
+_VISIBLE_RUN_DEG = 3.0
 
 
 @dataclass(frozen=True)
@@ -172,6 +183,13 @@ class _Side:
     transitions: NDArray[np.float64]
     # Height of the boundary above the chord of its end points (m; NaN with < 3 points).
     bulge_m: float = float("nan")
+    # Per ring (K,): start angle of the covered interval where it begins away from the
+    # bottom (a sliver of soil), NaN elsewhere.
+    starts: NDArray[np.float64] | None = None
+    # The rim fit fell back to flat soil through the outermost point (direction not measured).
+    flat_fallback: bool = False
+    # Per ring (K,): the covered interval includes the bottom line (theta = 0).
+    from_bottom: NDArray[np.bool_] | None = None
 
 
 class VisualSinkageEstimator:
@@ -634,6 +652,8 @@ class VisualSinkageEstimator:
             sides[name] = self._side(sign, vis, wheel_line, valid, known, amp / floor)
         entry_name, exit_name = ("front", "rear") if travel_direction == 1 else ("rear", "front")
         en, ex = sides[entry_name], sides[exit_name]
+        if s.method == "rings":
+            en = sides[entry_name] = self._join_sliver(en, ex, 1 if entry_name == "front" else -1)
         vals.update(
             {
                 "rings_entry": float(en.n_rings),
@@ -707,6 +727,25 @@ class VisualSinkageEstimator:
                 )
             return SinkageEstimate.error(f"entry contact not found: {why}", vals), analysis
         z = r * (1.0 - math.cos(a_en))
+        if s.method == "rings":
+            vals["entry_flat_fallback"] = float(en.flat_fallback)
+            split = _split_ring(en, ex)
+            if split is not None:
+                # A straight soil line cuts a ring once: one covered arc about its foot point.
+                # Covered arcs on both sides, detached from the bottom with the ring seen in
+                # between, mean a soil line about tangent to the pattern (or a spurious arc):
+                # its direction, hence the contact, is not determined by the rings.
+                vals["rejected_sinkage_m"] = float(z)
+                return SinkageEstimate.error(
+                    f"entry contact not determined: ring {split + 1} is covered in two separate arcs, "
+                    "either side of a visible bottom (soil line about tangent to the pattern)",
+                    vals,
+                ), analysis
+        spread = self._chord_spread_pct_r(en, ex) if s.method == "rings" else None
+        if en.points.shape[0] >= 3:
+            vals["entry_fit_rms_pct_r"] = 100.0 * _tls_rms(en.points) / r
+        if spread is not None:
+            vals["chord_spread_pct_r"] = spread
         contrast_term = min(1.0, max(0.0, (roi_contrast / floor - 2.0) / 6.0))
         conf = en.quality * min(1.0, (en.n_rings + 1.0) / 4.0) * contrast_term
         if s.method == "rings" and en.points.shape[0]:
@@ -714,10 +753,9 @@ class VisualSinkageEstimator:
             # line may bend in the unobserved band (bow wave), so the sinkage uncertainty grows
             # with the angle spanned, ~ R sin(theta) * d_theta; rings outside that point whose
             # transition was not seen (unresolved, unreadable) widen the band.
-            rr = np.hypot(en.points[:, 0], en.points[:, 1])
-            j = int(np.argmax(rr))
-            th_out = math.atan2(abs(float(en.points[j, 0])), -float(en.points[j, 1]))
-            n_missing = int(np.count_nonzero(np.asarray(self.calib.ring_radii_m) > rr[j] + 1e-9))
+            th_out, r_out, span = _outermost_point(en.points, 1 if entry_name == "front" else -1)
+            n_missing = int(np.count_nonzero(np.asarray(self.calib.ring_radii_m) > r_out + 1e-9))
+            vals["entry_boundary_span_deg"] = math.degrees(span)
             sigma_pct = 35.0 * math.sin(max(a_en, 0.0)) * max(0.0, a_en - th_out)
             vals["extrapolation_deg"] = math.degrees(max(0.0, a_en - th_out))
             vals["rings_beyond_boundary"] = float(n_missing)
@@ -739,6 +777,12 @@ class VisualSinkageEstimator:
             # of something in front of the face (a mound of soil, a rock) that hides the face's
             # own soil line and contact, by an unknown amount: the confidence falls with the hump.
             conf *= math.exp(-(((bulge_pct - _HUMP_FREE_PCT_R) / _HUMP_SCALE_PCT_R) ** 2))
+        inconsistent = spread is not None and spread > _SPREAD_FREE_PCT_R
+        if inconsistent and spread is not None:
+            # The rings cut by the soil line on both sides each give the entry contact of a
+            # straight soil line; where they disagree by more than a bent soil line explains, the
+            # outer rings are hidden on one side by something else (a rock in front of the face).
+            conf *= math.exp(-(((spread - _SPREAD_FREE_PCT_R) / _SPREAD_SCALE_PCT_R) ** 2))
         # A rear side with no soil over the pattern is information (a shallow exit, common
         # for a driving wheel), not a failure; a rear side that could not be read is a warning
         # sign for the whole frame (blur, glare, low light).
@@ -758,6 +802,12 @@ class VisualSinkageEstimator:
                 return SinkageEstimate.error(
                     f"entry contact hidden: the ring boundary humps {bulge_pct:.1f} % R above a "
                     "straight soil line (soil mound or rock in front of the face?)",
+                    vals,
+                ), analysis
+            if inconsistent and spread is not None and spread > _SPREAD_FREE_PCT_R + 0.5 * _SPREAD_SCALE_PCT_R:
+                return SinkageEstimate.error(
+                    f"soil line inconsistent between the sides: the rings cut on both sides give entry "
+                    f"contacts {spread:.1f} % R of sinkage apart (occluder in front of the face?)",
                     vals,
                 ), analysis
             if a_ex is None and conf >= 0.15:
@@ -828,6 +878,12 @@ class VisualSinkageEstimator:
         next_k = np.minimum.accumulate(np.where(m, idx1, nside)[::-1])[::-1]
         barrier = ~m & (next_k - prev_k - 1 > gap)
         g[barrier] = -float(nside)
+        # A straight soil line covers each ring on one arc: a long run of lines on which a
+        # ring is clearly seen is a barrier for that ring (two covered arcs separated by it
+        # are the soil line and an occluder in front of the face, e.g. the bow wave's
+        # silhouette seen from a low camera ahead of the wheel; they must not be joined).
+        vrun = max(gap, int(round(math.radians(_VISIBLE_RUN_DEG) / step)))
+        g[_long_runs(v & m[:, None], vrun)] = -float(nside)
         a_k, b_k, val_k = _best_interval(g, amax)
         # Paper (edges): the same on the line classes (soil = fewer edges than expected).
         paper = None
@@ -929,7 +985,7 @@ class VisualSinkageEstimator:
             if st.size:
                 rs = np.asarray(self.calib.ring_radii_m)[st]
                 pts = np.vstack([pts, np.column_stack([sign * rs * np.sin(starts[st]), -rs * np.cos(starts[st])])])
-        angle, q_fit, pts_used = self._rim_intersection(pts, sign)
+        angle, q_fit, pts_used, flat_fb = self._rim_intersection(pts, sign)
         if angle is not None and pts_used.shape[0] >= 2:
             # Evidence across lines: the fitted soil line must be a soil surface. (a) Not aimed
             # at the hub: a boundary segment that runs radially (transitions of several rings at
@@ -977,7 +1033,67 @@ class VisualSinkageEstimator:
             pts_used,
             trans,
             _boundary_bulge(pts_used),
+            starts,
+            flat_fb,
+            good & (a_k == 0),
         )
+
+    def _join_sliver(self, en: _Side, ex: _Side, sign: int) -> _Side:
+        """Second point for a one-point sliver on the entry side, from the same ring's arc.
+
+        When soil covers only one ring on the entry side and that ring's covered arc runs
+        through the bottom, the arc's other end is a second point of the same straight soil
+        line: the ring's transition on the exit side, or, when the exit side shows no soil,
+        the bottom itself (half a line step behind it, where the ring is seen again). The
+        chord through the two ends replaces the flat-soil guess through the single point.
+        """
+        if en.angle_rad is None or not en.flat_fallback or en.points.shape[0] != 1 or en.from_bottom is None:
+            return en
+        fin = np.flatnonzero(np.isfinite(en.transitions))
+        if fin.size != 1 or not bool(en.from_bottom[fin[0]]):
+            return en
+        j = int(fin[0])
+        rj = float(self.calib.ring_radii_m[j])
+        if np.isfinite(ex.transitions[j]) and ex.from_bottom is not None and bool(ex.from_bottom[j]):
+            th2 = -float(ex.transitions[j])  # the exit side's angle, on the entry side's axis
+        elif ex.reason == "no soil":
+            th2 = -0.5 * self.calib.settings.angular_step_rad
+        else:
+            return en
+        p2 = np.array([[sign * rj * math.sin(th2), -rj * math.cos(th2)]])
+        pts = np.vstack([en.points, p2])
+        angle, q_fit, used, flat_fb = self._rim_intersection(pts, sign)
+        if angle is None or flat_fb:
+            return en
+        return dataclasses.replace(
+            en,
+            angle_rad=angle,
+            quality=en.quality / 0.6 * q_fit,
+            n_rings=int(used.shape[0]),
+            points=used,
+            flat_fallback=False,
+        )
+
+    def _chord_spread_pct_r(self, en: _Side, ex: _Side, n_use: int = 3) -> float | None:
+        """Spread (% R of sinkage) of the entry contacts that the rings covered on both sides give.
+
+        A ring whose covered arc runs from the exit-side transition to the entry-side one is
+        cut by a straight soil line as a chord: foot angle n = (t_en - t_ex) / 2, distance
+        d = r cos((t_en + t_ex) / 2) from the hub, entry contact n + acos(d / R). Over the
+        outermost ``n_use`` such rings these agree for a straight soil line; an occluder that
+        hides the outer rings on one side only (a rock in front of the face) makes them differ.
+        """
+        both = np.flatnonzero(np.isfinite(en.transitions) & np.isfinite(ex.transitions))
+        if both.size < 2:
+            return None
+        both = both[-n_use:]
+        r = self.calib.radius_m
+        rk = np.asarray(self.calib.ring_radii_m)[both]
+        te, tx = en.transitions[both], ex.transitions[both]
+        d = rk * np.cos(0.5 * (te + tx))
+        th1 = 0.5 * (te - tx) + np.arccos(np.clip(d / r, -1.0, 1.0))
+        z = 1.0 - np.cos(th1)
+        return float(100.0 * (z.max() - z.min()))
 
     def _edge_ok(self, m: NDArray[np.bool_], i: int) -> bool:
         """Lines around index i are all inside the image (the transition is not at the frame edge)."""
@@ -985,12 +1101,18 @@ class VisualSinkageEstimator:
         lo, hi = max(0, i - kr), i + kr
         return hi <= m.size and bool(m[lo:hi].all())
 
-    def _rim_intersection(self, pts: NDArray[np.float64], sign: int) -> tuple[float | None, float, NDArray[np.float64]]:
+    def _rim_intersection(
+        self, pts: NDArray[np.float64], sign: int
+    ) -> tuple[float | None, float, NDArray[np.float64], bool]:
         """Fit a line to soil-boundary points (wheel plane) and intersect it with r = R.
 
         Total least squares (principal axis of the points, closed form), one pass of
         outlier rejection; the contact is the intersection furthest towards this side.
-        Falls back to flat soil through the outermost point when the fit is unusable.
+        Falls back to flat soil through the outermost point when the fit is unusable: a
+        single point, a line that misses the rim, or one whose contact lies further from
+        its nearest point than any line heading outwards from it can reach (the tangent
+        length ``sqrt(R^2 - rho^2)`` from radius rho, or more than ``acos(rho / R)`` past
+        the outermost point). The last value is True for the fallback.
         """
         r = self.calib.radius_m
         pitch = self.calib.ring_pitch_m
@@ -998,8 +1120,8 @@ class VisualSinkageEstimator:
 
         def flat(
             p: tuple[float, float], q: float, used: list[tuple[float, float]]
-        ) -> tuple[float, float, NDArray[np.float64]]:
-            return math.acos(min(1.0, max(-1.0, -p[1] / r))), q, np.array(used)
+        ) -> tuple[float, float, NDArray[np.float64], bool]:
+            return math.acos(min(1.0, max(-1.0, -p[1] / r))), q, np.array(used), True
 
         if len(pl) == 1:
             return flat(pl[0], 0.6, pl)
@@ -1034,13 +1156,64 @@ class VisualSinkageEstimator:
         cands = [(cx + t * dx, cy + t * dy) for t in (-b - sq, -b + sq)]
         p = max(cands, key=lambda c: math.atan2(sign * c[0], -c[1]))
         near = min(used, key=lambda u: math.hypot(u[0] - p[0], u[1] - p[1]))
-        if math.hypot(p[0] - near[0], p[1] - near[1]) > 4.0 * (r - math.hypot(*near)) + 2.0 * pitch:
+        # Geometric reach of a line heading outwards from a boundary point at radius rho:
+        # at most the tangent length to the rim, at most acos(rho / R) of angle past it.
+        rho = math.hypot(*near)
+        reach = max(4.0 * (r - rho), math.sqrt(max(r * r - rho * rho, 0.0))) + 2.0 * pitch
+        if math.hypot(p[0] - near[0], p[1] - near[1]) > reach:
             return flat(outer, 0.5 * q_fit, used)
         ang = math.atan2(sign * p[0], -p[1])
         angs = [math.atan2(sign * u[0], -u[1]) for u in used]
-        if ang > max(angs) + math.radians(15.0) or ang < min(angs) - math.radians(15.0):
+        past = max(math.radians(15.0), math.acos(min(1.0, math.hypot(*outer) / r)) + math.radians(1.0))
+        if ang > max(angs) + past or ang < min(angs) - math.radians(15.0):
             return flat(outer, 0.5 * q_fit, used)
-        return float(ang), q_fit, np.array(used)
+        return float(ang), q_fit, np.array(used), False
+
+
+def _split_ring(en: _Side, ex: _Side, min_gap_rad: float = math.radians(2.0)) -> int | None:
+    """Index of the one ring both sides read when it is covered in two separate arcs (one per
+    side, each starting away from the bottom, the ring visible over at least ``min_gap_rad``
+    between them), or None. Only slivers count: a side that reads the boundary on two or
+    more rings measures its own soil line (a sagging soil line cuts inner rings twice)."""
+    if en.starts is None or ex.starts is None or en.angle_rad is None or ex.angle_rad is None:
+        return None
+    if np.count_nonzero(np.isfinite(en.transitions)) != 1 or np.count_nonzero(np.isfinite(ex.transitions)) != 1:
+        return None
+    both = np.isfinite(en.starts) & np.isfinite(ex.starts) & np.isfinite(en.transitions) & np.isfinite(ex.transitions)
+    with np.errstate(invalid="ignore"):
+        both &= (np.nan_to_num(en.starts) + np.nan_to_num(ex.starts)) >= min_gap_rad
+    idx = np.flatnonzero(both)
+    return int(idx[-1]) if idx.size else None
+
+
+def _long_runs(mask: NDArray[np.bool_], min_len: int) -> NDArray[np.bool_]:
+    """Per column of ``mask`` (N, K), the elements inside runs of True at least ``min_len`` long."""
+    n = mask.shape[0]
+    idx = np.arange(n)[:, None]
+    # Start index of the current run (last False before, + 1), end of the run (next False).
+    last_false = np.maximum.accumulate(np.where(~mask, idx, -1), axis=0)
+    next_false = np.minimum.accumulate(np.where(~mask, idx, n)[::-1], axis=0)[::-1]
+    return np.asarray(mask & (next_false - last_false - 1 >= min_len), dtype=bool)
+
+
+def _outermost_point(pts: NDArray[np.float64], sign: int) -> tuple[float, float, float]:
+    """Angle (rad, on the side ``sign``) and radius (m) of the boundary point the rim
+    extrapolation starts from, and the boundary's angular span (rad).
+
+    Of the points (M, 2) on the outermost radius (a sliver's start and end lie on one ring)
+    the one furthest towards the contact, i.e. the largest angle on that side.
+    """
+    rr = np.hypot(pts[:, 0], pts[:, 1])
+    th = np.arctan2(sign * pts[:, 0], -pts[:, 1])
+    outer = rr >= rr.max() - 1e-9
+    return float(th[outer].max()), float(rr.max()), float(th.max() - th.min())
+
+
+def _tls_rms(pts: NDArray[np.float64]) -> float:
+    """RMS perpendicular distance (m) of points (M, 2) from their total-least-squares line."""
+    d = pts - pts.mean(axis=0)
+    ev = np.linalg.eigvalsh(d.T @ d)  # ascending; the smallest is the residual sum of squares
+    return float(math.sqrt(max(float(ev[0]), 0.0) / pts.shape[0]))
 
 
 def _boundary_bulge(pts: NDArray[np.float64]) -> float:
