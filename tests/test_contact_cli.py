@@ -60,3 +60,36 @@ def test_sim_impacts_cli_help(capsys) -> None:
         main(["sim", "impacts", "--help"])
     assert e.value.code == 0
     assert "--output" in capsys.readouterr().out
+
+
+def test_train_evaluate_oracle_cli_end_to_end(tmp_path, capsys) -> None:
+    """`contact train` (both nets in one worker pool, segment statistics) -> `evaluate` -> `oracle`."""
+    from monitor.contact.checkpoint import load_checkpoint
+    from monitor.contact.features import STATS_COLS
+    from monitor.sim.impacts import ImpactSpec, save_dataset, simulate_impacts
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(5)
+    specs = [  # one mode: one batch of time steps (the simulation's cost is in its steps)
+        ImpactSpec("planar_foot", t, 0.0, 0.0, float(rng.uniform(0.05, 0.3)), float(rng.uniform(26.0, 60.0)))
+        for t in ("desert_sand", "garnet_sand")
+        for _ in range(5)
+    ]
+    imps = simulate_impacts(specs, seed=1)
+    save_dataset(tmp_path / "nm.npz", imps)
+    save_dataset(tmp_path / "em.npz", imps[:8])
+    out = tmp_path / "model"
+    args = ["contact", "train", str(tmp_path), "-o", str(out), "--epochs", "2", "--folds", "2", "--workers", "1"]
+    assert main([*args, "-q"]) == 0
+    m = load_checkpoint(out / "normal.safetensors")
+    assert m.meta["n_stats_cols"] == STATS_COLS and m.net.n_stats_cols == STATS_COLS
+    info = json.loads((out / "training.json").read_text())
+    assert info["schedule"] == "cosine" and set(info["nets"]) == {"normal", "millet"}
+    assert main(["contact", "evaluate", str(out), str(tmp_path), "--json", "--threads", "1"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["datasets"]["nm"]["split"] == "test (20 %)"
+    assert rep["datasets"]["nm"]["scores"]["all"]["n"] == len(info["nets"]["normal"]["test_index"])
+    assert main(["contact", "oracle", str(tmp_path), "--epochs", "50", "--json"]) == 0
+    orc = json.loads(capsys.readouterr().out)
+    assert set(orc["inputs"]) == {"control", "control_no_speed", "stats"}
+    assert 0.0 <= orc["inputs"]["control"]["all"]["within"]["H"] <= 1.0

@@ -125,3 +125,50 @@ def test_streaming_segmenter_matches_batch() -> None:
         seg.push_ft(100.0, np.zeros(5))
     seg.push_ft(100.0, np.full(6, np.nan))
     assert seg.dropped == 1
+
+
+def test_segment_stats_closed_form() -> None:
+    from monitor.contact.features import STATS_COLS, contact_features, force_peak_index, segment_stats
+
+    n = 100
+    sig = np.zeros((n, 12))
+    sig[:, 2] = np.concatenate([np.linspace(0.0, 40.0, 30), np.full(n - 30, 35.0)])  # z force, peak at 29
+    sig[:, 0] = 2.0  # a steady level: invisible to the detail coefficients
+    sig[:, 9] = np.arange(n) * 0.01  # a ramp
+    assert force_peak_index(sig[:, 2]) == 29
+    s = segment_stats(sig, 200.0)
+    assert s.shape == (12, STATS_COLS)
+    dt = 1 / 200
+    assert_allclose(s[0, :5], [2.0, 2.0, 2.0 * 29 * dt, 2.0 * 71 * dt, 2.0], rtol=1e-6)
+    assert_allclose(s[0, 5], 0.0, atol=1e-7)
+    assert_allclose(s[2, 4], 40.0, rtol=1e-6)
+    assert_allclose(s[:3, 6], [np.log(n * dt), 29 * dt, 71 * dt], rtol=1e-6)
+    assert np.all(s[3:, 6] == 0.0)
+    t = np.arange(n) * dt
+    assert_allclose(s[9, 7], np.sum(t * sig[:, 9]) * dt, rtol=1e-5)  # first time moment
+    assert_allclose(s[0, 7], 2.0 * np.sum(t) * dt, rtol=1e-5)
+    # the detail coefficients of a constant are ~0 away from the edges; the statistics carry it
+    x = contact_features(sig, 320)
+    assert x.shape == (12, feature_length(320) + STATS_COLS)
+    assert_allclose(x[:, : feature_length(320)], dwt_features(sig, 320))
+    assert_allclose(contact_features(sig, 320, stats=False), dwt_features(sig, 320))
+    with pytest.raises(SegmentError, match="NaN"):
+        segment_stats(np.full((10, 12), np.nan))
+    with pytest.raises(ValueError, match=r"\(L, 12\)"):
+        segment_stats(np.zeros((10, 11)))
+
+
+def test_segment_stats_use_the_full_rate_segment() -> None:
+    """A long (wheel-like) segment is block-averaged for the DWT, not for its statistics."""
+    from monitor.contact.features import contact_features, segment_stats
+
+    rng = np.random.default_rng(3)
+    n = 2000
+    sig = rng.normal(0.0, 0.1, (n, 12))
+    sig[:, 2] += 30.0
+    sig[:, 4] += 0.5
+    s = segment_stats(sig)
+    assert_allclose(s[4, 0:2].mean(), 0.5, atol=0.02)
+    assert_allclose(s[:3, 6].tolist()[0], np.log(n / 200.0), rtol=1e-6)
+    x = contact_features(sig, 320)
+    assert np.all(np.isfinite(x))

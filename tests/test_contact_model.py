@@ -102,6 +102,16 @@ def test_parallel_folds_match_in_process_and_noise_levels() -> None:
     np.testing.assert_allclose(long[0, 6], 0.004 / np.sqrt(2.0))
     with pytest.raises(ValueError, match="noise_std"):
         train_cnn(x, y, noise_std=noise[:3], **{k: v for k, v in kw.items() if k != "noise_std"})
+    # two nets' folds in one pool give what separate trainings give
+    from monitor.contact.training import plan_cnn, train_cnns
+
+    kw2 = {k: v for k, v in kw.items() if k != "progress"}
+    both = train_cnns([plan_cnn(x, y, **kw2), plan_cnn(x[:20], y[:20], **{**kw2, "noise_std": noise[:20]})], workers=1)
+    c = train_cnn(x[:20], y[:20], workers=1, **{**kw, "noise_std": noise[:20]})
+    for k, v in c.net.state_dict().items():
+        torch.testing.assert_close(v, both[1].net.state_dict()[k], rtol=0, atol=0)
+    for k, v in a.net.state_dict().items():
+        torch.testing.assert_close(v, both[0].net.state_dict()[k], rtol=0, atol=0)
 
 
 def _save_small(path, n_features: int = 40) -> TwoBranchCNN:
@@ -195,7 +205,14 @@ def test_shipped_estimator_and_bad_input() -> None:
         ContactEstimate(1.0, 1.0, 1.0, Level.ERROR, "x")
     assert not math.isnan(float(est.predict(imp.ft, imp.imu).D2_m or 0.0))
     # the frozen TorchScript path that serves predictions computes what the eager network does
-    x = np.random.default_rng(0).normal(size=(5, 12, est.n_features)).astype(np.float32)
+    from monitor.contact.features import segment_impact
+
+    x0 = est.features(segment_impact(imp.ft, imp.imu)[0])
+    assert x0.shape == (12, est.n_features)
+    x = np.repeat(x0[None], 5, axis=0)
+    nd = est.n_features - est.n_stats_cols  # random detail coefficients, the impact's own statistics
+    x[:, :, :nd] = np.random.default_rng(0).normal(size=(5, 12, nd)) * est.model.input_scale.numpy()[None, :, None]
+    x = x.astype(np.float32)
     with torch.no_grad():
         eager = est.model.net(torch.from_numpy(x / est.model.input_scale.numpy()[None, :, None]))
     eager_m = (eager * est.model.target_std + est.model.target_mean).numpy() / 1000.0
@@ -203,3 +220,49 @@ def test_shipped_estimator_and_bad_input() -> None:
     np.testing.assert_allclose(est.predict_features(x[:1]), eager_m[:1], atol=1e-6)
     with pytest.raises(ValueError, match=r"\(B, 12,"):
         est.predict_features(x[:, :, :10])
+
+
+def test_stats_pipeline_learns_a_steady_level_and_roundtrips(tmp_path) -> None:
+    """The third sub-pipeline carries what the detail coefficients cannot: a steady level."""
+    from monitor.contact.features import STATS_COLS
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(4)
+    n, nf = 96, 24
+    x = rng.normal(0, 0.1, (n, 12, nf + STATS_COLS)).astype(np.float32)
+    level = rng.uniform(10.0, 50.0, n)  # e.g. a steady supporting force [N]
+    x[:, :, nf:] = 0.0
+    x[:, 2, nf + 1] = level  # its mean over the stance phase
+    y = np.stack([1e-4 * level, np.full(n, 0.003), 0.01 - 1e-4 * level], axis=1)
+    res = train_cnn(
+        x, y, folds=2, epochs=30, patience=30, lr=3e-3, hidden=8, seed=0, progress=False, n_stats_cols=STATS_COLS
+    )
+    net = res.net
+    assert isinstance(net, TwoBranchCNN) and net.n_stats_cols == STATS_COLS and net.input_width == nf + STATS_COLS
+    xt = torch.from_numpy(x / res.input_scale.numpy()[None, :, None])
+    with torch.no_grad():
+        pred = (net(xt) * res.target_std + res.target_mean).numpy() / 1000.0
+    assert np.corrcoef(pred[:, 0], y[:, 0])[0, 1] > 0.95
+    assert np.mean(np.abs(pred[:, 0] - y[:, 0])) < 5e-4
+    # the detail-only network cannot see it (its input scale ignores the statistics columns)
+    assert res.input_scale.shape == (12,) and float(res.input_scale[2]) < 1.0
+    with pytest.raises(ValueError, match="expected input"):
+        net(xt[:, :, :nf])
+    # checkpoint: the statistics' standardisation travels with the weights; a wrong layout is refused
+    p = tmp_path / "s.safetensors"
+    meta = {"n_features": nf, "hidden": 8, "max_segment": 320, "n_stats_cols": STATS_COLS, "stats_hidden": 64}
+    norm = dict(
+        input_scale=res.input_scale, input_mean=res.input_mean, target_mean=res.target_mean, target_std=res.target_std
+    )
+    save_checkpoint(p, net, "two_branch_cnn", meta=meta, **norm)
+    m = load_checkpoint(p)
+    with torch.no_grad():
+        torch.testing.assert_close(m.net(xt), net(xt))
+    q = tmp_path / "q.safetensors"
+    save_checkpoint(q, net, "two_branch_cnn", meta=dict(meta, n_stats_cols=STATS_COLS - 1), **norm)
+    with pytest.raises(CheckpointError, match="n_stats_cols"):
+        load_checkpoint(q)
+    r = tmp_path / "r.safetensors"
+    save_checkpoint(r, net, "two_branch_cnn", meta=dict(meta, n_stats_cols=0), **norm)
+    with pytest.raises(CheckpointError, match="tensor names"):
+        load_checkpoint(r)

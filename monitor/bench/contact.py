@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
 
     from monitor.contact.checkpoint import load_checkpoint
     from monitor.contact.estimator import ContactEstimator, shipped_model_dir
-    from monitor.contact.features import dwt_features, segment_impact
+    from monitor.contact.features import segment_impact
     from monitor.sim.impacts import ImpactSpec, load_dataset, simulate_impacts
 
     torch.set_num_threads(1)
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
         def feats(ft: Any = ft, imu: Any = imu) -> object:
             sig, _ = segment_impact(ft, imu)
-            return dwt_features(sig, est.max_segment)
+            return est.features(sig)
 
         x = feats()
         xb = np.asarray(x)[None]
@@ -139,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
         ds = load_dataset(Path(args.data) / "nm.npz")
         t = time.perf_counter()
-        fs = build_features(ds, est.max_segment)
+        n_stats = est.n_stats_cols
+        fs = build_features(ds, est.max_segment, stats=n_stats > 0)
         feat_s = time.perf_counter() - t
         n_tr = int(0.8 * 0.8 * fs.x.shape[0])  # one CV fold's training rows
         x = torch.from_numpy(fs.x[:n_tr] / est.model.input_scale.numpy()[None, :, None]).float()
@@ -163,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
             torch.set_num_threads(threads)
             best = (float("inf"), float("inf"))
             for _ in range(2):
-                net = TwoBranchCNN(fs.x.shape[2])
+                net = TwoBranchCNN(fs.x.shape[2] - n_stats, n_stats_cols=n_stats, branch_dropout=0.8)
                 w = epoch(net, x)
                 best = min(best, (w, cpu_of[id(net)]))
             return best
@@ -189,9 +190,11 @@ def run(args: argparse.Namespace) -> int:
         }
         info = model_dir / "training.json"
         if info.is_file():
-            tr = json.loads(info.read_text())["nets"].get("normal", {})
-            out["training"]["recorded_train_time_s"] = tr.get("train_time_s")
-            out["training"]["recorded_train_cpu_s"] = tr.get("train_cpu_s")
+            summ = json.loads(info.read_text())
+            tr = summ["nets"].get("normal", {})
+            # both nets' folds train in one pool since 2026-12-12 (one joint time); older files: per net
+            out["training"]["recorded_train_time_s"] = summ.get("cnn_train_time_s", tr.get("train_time_s"))
+            out["training"]["recorded_train_cpu_s"] = summ.get("cnn_train_cpu_s", tr.get("train_cpu_s"))
             out["training"]["recorded_epochs"] = [f["epochs_run"] for f in tr.get("folds", [])]
     if args.json:
         print(json.dumps(out, indent=1))

@@ -2,7 +2,8 @@
 
 A checkpoint holds the network's tensors plus the normalisation tensors ``norm.*``
 (input scale, target mean/std), and string metadata: format version, architecture
-(``kind``, ``n_features``, ``hidden``, ``max_segment``), training summary, and
+(``kind``, ``n_features``, ``hidden``, ``max_segment``, optionally ``n_stats_cols`` and
+``stats_hidden`` for the segment-statistics sub-pipeline), training summary, and
 ``sha256`` over the tensors (names, dtypes, shapes, bytes). :func:`load_checkpoint`
 refuses a file that is not safetensors, whose hash does not match (tampered), or whose
 tensors do not fit the architecture its metadata names (wrong shape).
@@ -56,7 +57,17 @@ def tensor_digest(tensors: Mapping[str, torch.Tensor]) -> str:
 
 def _build(kind: str, meta: Mapping[str, Any]) -> torch.nn.Module:
     if kind == "two_branch_cnn":
-        return TwoBranchCNN(int(meta["n_features"]), hidden=int(meta["hidden"]))
+        from monitor.contact.features import STATS_COLS
+
+        n_stats = int(meta.get("n_stats_cols", 0))
+        if n_stats not in (0, STATS_COLS):
+            raise CheckpointError(f"n_stats_cols must be 0 or {STATS_COLS} (the feature layout), got {n_stats}")
+        return TwoBranchCNN(
+            int(meta["n_features"]),
+            hidden=int(meta["hidden"]),
+            n_stats_cols=n_stats,
+            stats_hidden=int(meta.get("stats_hidden", 64)),
+        )
     if kind == "ref27":
         return Ref27Net(hidden=int(meta["hidden"]))
     raise CheckpointError(f"unknown model kind {kind!r}")

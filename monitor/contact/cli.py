@@ -69,9 +69,13 @@ def train_models(
     loss: str = "std",
     workers: int = 2,
     batch: int = 32,
-    weight_decay: float = 1e-4,
+    weight_decay: float = 1e-2,
     augment: bool = True,
     wheel_leg: str | None = None,
+    stats: bool = True,
+    lr: float = 2e-3,
+    schedule: str = "cosine",
+    branch_dropout: float = 0.8,
 ) -> dict[str, Any]:
     """Train the normal-terrain and millet nets (+ the ref. [27] baseline on driving-wheel data)."""
     import numpy as np
@@ -79,13 +83,14 @@ def train_models(
 
     from monitor.contact.checkpoint import save_checkpoint
     from monitor.contact.config import load_wheel_leg
-    from monitor.contact.features import feature_length
+    from monitor.contact.features import STATS_COLS, feature_length
     from monitor.contact.training import (
         build_features,
+        plan_cnn,
         ref27_inputs,
         sensor_noise_std,
         split_indices,
-        train_cnn,
+        train_cnns,
         train_ref27,
     )
     from monitor.sim.impacts import load_dataset
@@ -94,6 +99,7 @@ def train_models(
 
     torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
+    n_stats = STATS_COLS if stats else 0
     summary: dict[str, Any] = {
         "seed": seed,
         "threads": threads,
@@ -106,8 +112,13 @@ def train_models(
         "patience": patience,
         "max_segment": max_segment,
         "n_features": feature_length(max_segment),
+        "n_stats_cols": STATS_COLS if stats else 0,
+        "lr": lr,
+        "schedule": schedule,
+        "branch_dropout": branch_dropout,
         "nets": {},
     }
+    prepared: list[dict[str, Any]] = []
     for net_name in nets:
         path = _data_file(data, _DATASET_FILES[net_name])
         if not path.is_file():
@@ -117,7 +128,7 @@ def train_models(
         if limit is not None:
             rng = np.random.default_rng(seed)
             ds = ds.subset(np.sort(rng.permutation(len(ds))[:limit]))
-        fs = build_features(ds, max_segment, progress=progress)
+        fs = build_features(ds, max_segment, progress=progress, stats=stats)
         t_feat = time.perf_counter() - t0
         modes = ds.mode[fs.index]
         tr, te = split_indices(list(modes), 0.2, seed)
@@ -134,30 +145,54 @@ def train_models(
             if augment
             else None
         )
-        t1 = time.perf_counter()
-        cpu1 = _cpu_s()
-        res = train_cnn(
+        plan = plan_cnn(
             fs.x[tr],
             y[tr],
             folds=folds,
             epochs=epochs,
             patience=patience,
             seed=seed,
-            progress=progress,
             loss=loss,
             batch=batch,
+            lr=lr,
+            lr_decay=schedule if schedule != "constant" else False,
             weight_decay=weight_decay,
-            workers=workers,
             threads=threads,
             noise_std=noise,
+            n_stats_cols=n_stats,
+            branch_dropout=branch_dropout,
         )
-        t_train = time.perf_counter() - t1
-        cpu_train = _cpu_s() - cpu1
+        prepared.append(
+            {
+                "net": net_name,
+                "path": path,
+                "ds": ds,
+                "fs": fs,
+                "tr": tr,
+                "te": te,
+                "y": y,
+                "t_feat": t_feat,
+                "plan": plan,
+            }
+        )
+    # the folds of both nets share one pool of workers (the cores stay busy to the end)
+    t1 = time.perf_counter()
+    cpu1 = _cpu_s()
+    results = train_cnns([p["plan"] for p in prepared], workers=workers, progress=progress)
+    t_train = time.perf_counter() - t1
+    cpu_train = _cpu_s() - cpu1
+    summary["cnn_train_time_s"] = t_train
+    summary["cnn_train_cpu_s"] = cpu_train
+    for prep, res in zip(prepared, results, strict=True):
+        net_name, path, ds, fs, tr, te, y = (prep[k] for k in ("net", "path", "ds", "fs", "tr", "te", "y"))
+        modes = ds.mode[fs.index]
         meta = {
             "net": net_name,
             "dataset": str(path),
             "dataset_sha256_16": _content_digest(path),
-            "n_features": int(fs.x.shape[2]),
+            "n_features": int(fs.x.shape[2]) - n_stats,
+            "n_stats_cols": n_stats,
+            "stats_hidden": 64,
             "hidden": 64,
             "max_segment": max_segment,
             "ft_rate_hz": ds.ft_rate_hz,
@@ -188,9 +223,8 @@ def train_models(
             "limit": limit,
             "folds": res.folds,
             "best_fold": res.best_fold,
-            "feature_time_s": t_feat,
-            "train_time_s": t_train,
-            "train_cpu_s": cpu_train,
+            "feature_time_s": prep["t_feat"],
+            "fold_epochs_run": int(sum(f["epochs_run"] for f in res.folds)),
             "load_average_at_end": list(os.getloadavg()),
         }
         if net_name == "normal":
@@ -214,9 +248,11 @@ def train_models(
         summary["nets"][net_name] = entry
         if progress:
             print(
-                f"{net_name}: {len(ds)} impacts, features {t_feat:.1f} s, training {t_train:.1f} s, "
+                f"{net_name}: {len(ds)} impacts, features {prep['t_feat']:.1f} s, "
                 f"best fold {res.best_fold} (val loss {res.folds[res.best_fold]['val_loss']:.3g})"
             )
+    if progress:
+        print(f"CNN training (both nets, {workers} workers): {t_train:.1f} s wall, {cpu_train:.1f} s CPU")
     (out / "training.json").write_text(json.dumps(summary, indent=1))
     return summary
 
@@ -225,19 +261,16 @@ def _predict_dataset(model_dir: Path, net: str, ds: Any, rows: Any) -> tuple[Any
     import numpy as np
 
     from monitor.contact.estimator import ContactEstimator
-    from monitor.contact.features import SegmentError, impact_features
+    from monitor.contact.features import SegmentError, segment_impact
 
     est = ContactEstimator(model_dir, net=net)
     xs, ok, failed = [], [], {}
     for i in rows:
         try:
-            x, _ = impact_features(
-                ds.ft_of(int(i)),
-                ds.imu_of(int(i)),
-                max_segment=est.max_segment,
-                ft_rate_hz=ds.ft_rate_hz,
-                imu_rate_hz=ds.imu_rate_hz,
+            sig, _ = segment_impact(
+                ds.ft_of(int(i)), ds.imu_of(int(i)), ft_rate_hz=ds.ft_rate_hz, imu_rate_hz=ds.imu_rate_hz
             )
+            x = est.features(sig)
         except SegmentError as e:
             failed[int(i)] = str(e)
             continue
@@ -413,6 +446,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
         batch=args.batch,
         weight_decay=args.weight_decay,
         augment=not args.no_augment,
+        stats=not args.no_stats,
+        lr=args.lr,
+        schedule=args.schedule,
+        branch_dropout=args.branch_dropout,
         wheel_leg=args.wheel_leg,
         limit=args.limit,
         max_segment=args.max_segment,
@@ -462,6 +499,32 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     return 0 if r.level.usable else 1
 
 
+def _cmd_oracle(args: argparse.Namespace) -> int:
+    import torch
+
+    from monitor.contact.oracle import run_oracle
+    from monitor.sim.impacts import load_dataset
+
+    torch.set_num_threads(args.threads)
+    path = _data_file(Path(args.data), "nm.npz")
+    if not path.is_file():
+        raise OSError(f"{path}: dataset not found")
+    rep = run_oracle(load_dataset(path), seed=args.seed, epochs=args.epochs)
+    rep["data"] = str(path)
+    if args.json:
+        print(json.dumps(rep, indent=1))
+        return 0
+    print(f"== {path}: {rep['impacts']} impacts, test split {rep['test_rows']} (MLP fitted on the 80 %)")
+    for which, sc in rep["inputs"].items():
+        for mode, s in sc.items():
+            w, d = s["within"], s["dist_m"]
+            print(
+                f"{which:17s} {mode:14s} n={s['n']:4d}  within 1 mm H {w['H']:.3f} D1 {w['D1']:.3f} "
+                f"D2 {w['D2']:.3f}   Dist [mm] H {d['H'] * 1e3:.3f} D1 {d['D1'] * 1e3:.3f} D2 {d['D2'] * 1e3:.3f}"
+            )
+    return 0
+
+
 def register(sub: Any) -> None:
     """Add ``slipmon contact ...``."""
     p = sub.add_parser("contact", help="learned wheel-leg contact model: train / evaluate / predict")
@@ -471,8 +534,8 @@ def register(sub: Any) -> None:
     t.add_argument("data", help="dataset directory from `slipmon sim impacts` (nm.npz, em.npz)")
     t.add_argument("-o", "--output", required=True, help="model directory to write")
     t.add_argument("--nets", nargs="+", default=["normal", "millet"], choices=["normal", "millet"])
-    t.add_argument("--epochs", type=int, default=60)
-    t.add_argument("--patience", type=int, default=8, help="early stopping: epochs without a better val loss")
+    t.add_argument("--epochs", type=int, default=40, help="epochs per fold (the cosine schedule spans them)")
+    t.add_argument("--patience", type=int, default=10, help="early stopping: epochs without a better val loss")
     t.add_argument("--folds", type=int, default=5)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=1, help="torch threads per training process")
@@ -480,11 +543,26 @@ def register(sub: Any) -> None:
         "--workers", type=int, default=2, help="processes training cross-validation folds in parallel (1: in-process)"
     )
     t.add_argument("--batch", type=int, default=32, help="mini-batch size")
-    t.add_argument("--weight-decay", type=float, default=1e-4, help="AdamW weight decay")
+    t.add_argument("--lr", type=float, default=2e-3, help="AdamW learning rate (start of the schedule)")
+    t.add_argument(
+        "--schedule",
+        default="cosine",
+        choices=["cosine", "constant"],
+        help="learning-rate schedule: cosine annealing to 0 over --epochs (default) or constant",
+    )
+    t.add_argument(
+        "--branch-dropout", type=float, default=0.8, help="dropout on the two conv branches' outputs while training"
+    )
+    t.add_argument("--weight-decay", type=float, default=1e-2, help="AdamW weight decay")
     t.add_argument(
         "--no-augment",
         action="store_true",
         help="no sensor-noise augmentation (default: a fresh draw of the F/T and IMU white noise per epoch)",
+    )
+    t.add_argument(
+        "--no-stats",
+        action="store_true",
+        help="the paper's input only: no segment-statistics columns and sub-pipeline (default: with them)",
     )
     t.add_argument("--wheel-leg", default=None, help="wheel-leg TOML whose sensor noise the augmentation uses")
     t.add_argument("--limit", type=int, default=None, help="train on a random subset of this many impacts")
@@ -511,6 +589,14 @@ def register(sub: Any) -> None:
     pr.add_argument("--net", default="normal", choices=["normal", "millet"])
     pr.add_argument("--json", action="store_true")
     pr.set_defaults(func=_cmd_predict)
+
+    o = cs.add_parser("oracle", help="information limit: an MLP on the control variables (oracle) / segment statistics")
+    o.add_argument("data", help="dataset directory (nm.npz) or an impact dataset .npz")
+    o.add_argument("--seed", type=int, default=0)
+    o.add_argument("--epochs", type=int, default=1500)
+    o.add_argument("--threads", type=int, default=1)
+    o.add_argument("--json", action="store_true")
+    o.set_defaults(func=_cmd_oracle)
 
     def _no_sub(args: argparse.Namespace) -> int:
         p.print_help()

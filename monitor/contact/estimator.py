@@ -19,7 +19,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 
 from monitor.contact.checkpoint import LoadedModel, load_checkpoint
-from monitor.contact.features import SegmentError, dwt_features, segment_impact
+from monitor.contact.features import SegmentError, contact_features, segment_impact
 from monitor.status import Level
 
 __all__ = ["ContactEstimate", "ContactEstimator", "shipped_model_dir", "NETS"]
@@ -66,7 +66,7 @@ class ContactEstimate:
         }
 
 
-def _frozen(net: torch.nn.Module, n_features: int) -> Callable[[torch.Tensor], torch.Tensor]:
+def _frozen(net: torch.nn.Module, width: int) -> Callable[[torch.Tensor], torch.Tensor]:
     """The network traced and frozen for inference (TorchScript: ~1.6x faster on one thread).
 
     Same arithmetic as the eager module (a test holds them equal); falls back to the eager
@@ -76,7 +76,7 @@ def _frozen(net: torch.nn.Module, n_features: int) -> Callable[[torch.Tensor], t
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the shape check in forward() becomes a constant
             with torch.inference_mode(False), torch.no_grad():
-                traced = torch.jit.trace(net, torch.zeros(2, 12, n_features))  # type: ignore[no-untyped-call]
+                traced = torch.jit.trace(net, torch.zeros(2, 12, width))  # type: ignore[no-untyped-call]
                 fast = torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
     except (RuntimeError, ValueError, TypeError):  # pragma: no cover - depends on the torch build
         return net
@@ -111,8 +111,14 @@ class ContactEstimator:
         self.ft_rate_hz = float(self.model.meta.get("ft_rate_hz", 200.0))
         self.imu_rate_hz = float(self.model.meta.get("imu_rate_hz", 400.0))
         self._scale = self.model.input_scale.numpy()
-        self.n_features = int(self.model.meta["n_features"])
+        self.n_stats_cols = int(self.model.meta.get("n_stats_cols", 0))
+        # columns of the input matrix: N detail coefficients + the segment statistics (if any)
+        self.n_features = int(self.model.meta["n_features"]) + self.n_stats_cols
         self._fast = _frozen(self.model.net, self.n_features)
+
+    def features(self, signals: NDArray[np.float64]) -> NDArray[np.float32]:
+        """The network's input matrix (12, n_features) of one segment (L, 12); raises SegmentError."""
+        return contact_features(signals, self.max_segment, stats=self.n_stats_cols > 0, ft_rate_hz=self.ft_rate_hz)
 
     def predict_features(self, x: NDArray[np.float32]) -> NDArray[np.float64]:
         """(B, 12, N) feature matrices -> (B, 3) predictions (H, D1, D2) [m]."""
@@ -140,7 +146,7 @@ class ContactEstimator:
             raise ValueError(f"imu: expected shape (m, 6) [wx wy wz ax ay az], got {i.shape}")
         try:
             sig, seg = segment_impact(f, i, ft_t_s, imu_t_s, ft_rate_hz=self.ft_rate_hz, imu_rate_hz=self.imu_rate_hz)
-            x = dwt_features(sig, self.max_segment)
+            x = self.features(sig)
         except SegmentError as e:
             return ContactEstimate.error(str(e))
         y = self.predict_features(x[None])[0]

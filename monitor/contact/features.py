@@ -13,6 +13,14 @@ software synchronisation), so only the rates differ.
 Segments longer than ``max_segment`` samples (the driving wheel's 3-revolution period at
 low speed, up to ~26 s) are block-averaged by the smallest integer factor that makes them
 fit; foot impacts (~1 s) are never decimated. This bounds N (see docs/contact.md).
+
+Extension (documented in docs/contact.md): the detail coefficients remove the steady levels of
+force, torque and rates, and block averaging squeezes the long wheel segments, so the matrix
+can carry ``STATS_COLS`` extra columns of segment-level statistics computed on the full-rate
+segment (:func:`segment_stats`): per channel, the means and time integrals over the two
+phases split at the detected force maximum (state 1 -> 2, state 2 -> 3), the value at that
+maximum, the standard deviation and the first time moment; plus the segment's log duration
+and the two phase durations. :func:`contact_features` returns ``[details (N) | statistics (STATS_COLS)]``.
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ __all__ = [
     "WAVELET",
     "LEVELS",
     "DEFAULT_MAX_SEGMENT",
+    "STATS_COLS",
     "SegmentError",
     "Segment",
     "RawImpact",
@@ -43,6 +52,9 @@ __all__ = [
     "feature_length",
     "dwt_features",
     "impact_features",
+    "force_peak_index",
+    "segment_stats",
+    "contact_features",
     "StreamingSegmenter",
 ]
 
@@ -52,6 +64,7 @@ CHANNELS: tuple[str, ...] = FT_CHANNELS + IMU_CHANNELS
 WAVELET = "db4"
 LEVELS = 5
 DEFAULT_MAX_SEGMENT = 320
+STATS_COLS = 8  # segment-level statistics appended to each row (see segment_stats)
 MIN_SEGMENT = 16  # fewer contact samples than this (80 ms at 200 Hz) is not an impact
 _BASELINE_SAMPLES = 20  # pre-contact samples used for the tare (100 ms at 200 Hz)
 
@@ -219,6 +232,77 @@ def dwt_features(signals: ArrayLike, max_segment: int = DEFAULT_MAX_SEGMENT) -> 
     return out
 
 
+def force_peak_index(fz_n: ArrayLike, halfwidth: int = 2) -> int:
+    """State 2 in a tared segment's z force: the first local maximum (within +-``halfwidth``
+    samples, 10 ms at 200 Hz) after the force first reaches 0.9 of its maximum.
+
+    The detector form of the simulator's ground-truth definition (docs/contact.md).
+    """
+    f = np.asarray(fz_n, dtype=float)
+    if f.ndim != 1 or f.size == 0:
+        raise ValueError("fz_n must be a non-empty 1-D array")
+    k0 = int(np.flatnonzero(f >= 0.9 * f.max())[0])
+    for k in range(k0, f.size):
+        if f[k] >= f[max(0, k - halfwidth) : k + halfwidth + 1].max():
+            return k
+    return k0  # pragma: no cover - the global maximum is always a local one
+
+
+def segment_stats(signals: ArrayLike, ft_rate_hz: float = 200.0) -> NDArray[np.float32]:
+    """Segment-level statistics of one contact segment, shape (12, STATS_COLS).
+
+    ``signals`` (L, 12): the tared F/T and aligned IMU channels of the segment at the F/T rate.
+    With p = :func:`force_peak_index` of the z force (the detected state 2, at least 1), the
+    columns per channel are: mean over [0, p), mean over [p, L), time integral over [0, p)
+    and over [p, L) (channel unit x s), the value at p, the standard deviation over the
+    segment; column 6 holds, in rows 0-2, ln(L dt / 1 s), p dt and (L - p) dt [s] (zeros
+    elsewhere); column 7 the first time moment, the integral of t x(t) over the segment with t
+    from its start (channel unit x s^2; with the plain integral it gives the double integral,
+    e.g. the mean tilt of a pitching sensor from its rate). Computed on the full-rate segment
+    (no block averaging).
+    """
+    x = np.asarray(signals, dtype=float)
+    if x.ndim != 2 or x.shape[1] != 12:
+        raise ValueError(f"signals: expected shape (L, 12), got {x.shape}")
+    if x.shape[0] < 2:
+        raise SegmentError(f"segment too short: {x.shape[0]} samples")
+    if not np.all(np.isfinite(x)):
+        raise SegmentError("NaN or inf in the segment")
+    if not ft_rate_hz > 0.0:
+        raise ValueError(f"ft_rate_hz must be > 0, got {ft_rate_hz}")
+    dt = 1.0 / ft_rate_hz
+    n = x.shape[0]
+    p = min(max(force_peak_index(x[:, 2]), 1), n - 1)
+    a, b = x[:p], x[p:]
+    out = np.zeros((12, STATS_COLS), np.float32)
+    out[:, 0] = a.mean(axis=0)
+    out[:, 1] = b.mean(axis=0)
+    out[:, 2] = a.sum(axis=0) * dt
+    out[:, 3] = b.sum(axis=0) * dt
+    out[:, 4] = x[p]
+    out[:, 5] = x.std(axis=0)
+    out[:3, 6] = (math.log(n * dt), p * dt, (n - p) * dt)
+    out[:, 7] = (np.arange(n, dtype=float) * dt) @ x * dt
+    return out
+
+
+def contact_features(
+    signals: ArrayLike,
+    max_segment: int = DEFAULT_MAX_SEGMENT,
+    *,
+    stats: bool = True,
+    ft_rate_hz: float = 200.0,
+) -> NDArray[np.float32]:
+    """The network's input for one segment: (12, N) DWT details, then (12, STATS_COLS) statistics.
+
+    ``stats=False`` gives the paper's matrix alone (:func:`dwt_features`).
+    """
+    det = dwt_features(signals, max_segment)
+    if not stats:
+        return det
+    return np.concatenate([det, segment_stats(signals, ft_rate_hz)], axis=1)
+
+
 def impact_features(
     ft: ArrayLike,
     imu: ArrayLike,
@@ -228,10 +312,12 @@ def impact_features(
     max_segment: int = DEFAULT_MAX_SEGMENT,
     ft_rate_hz: float = 200.0,
     imu_rate_hz: float = 400.0,
+    stats: bool = False,
 ) -> tuple[NDArray[np.float32], Segment]:
-    """Segmentation + DWT for one raw impact: the (12, N) matrix and the segment."""
+    """Segmentation + features for one raw impact: the (12, N) matrix (``stats``: (12, N +
+    STATS_COLS), see :func:`contact_features`) and the segment."""
     sig, seg = segment_impact(ft, imu, ft_t_s, imu_t_s, ft_rate_hz=ft_rate_hz, imu_rate_hz=imu_rate_hz)
-    return dwt_features(sig, max_segment), seg
+    return contact_features(sig, max_segment, stats=stats, ft_rate_hz=ft_rate_hz), seg
 
 
 @dataclass

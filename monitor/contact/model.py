@@ -6,6 +6,12 @@ Table II conv block: 3x3 conv (16 ch) - ReLU - 2x2 max-pool - 3x3 conv (32 ch) -
 2x2 max-pool (padding 1, so a 71 x 71 map gives Table II's [16,71,71] ... [32,17,17]),
 then a fully connected layer. The two outputs are concatenated and a last fully connected
 layer gives (H, D1, D2) in standardised units.
+
+Extension (docs/contact.md): with ``n_stats_cols`` > 0 the input carries, after the N detail
+columns, ``n_stats_cols`` columns of segment-level statistics per row (the steady force /
+torque / rate levels the detail coefficients do not hold); a third sub-pipeline standardises
+them (mean/std buffers set from the training rows, saved with the weights) and passes them
+through two fully connected layers; its output joins the two branches' before the last layer.
 """
 
 from __future__ import annotations
@@ -63,22 +69,78 @@ class _Branch(nn.Module):
         return torch.relu(self.fc(y.flatten(1)))
 
 
-class TwoBranchCNN(nn.Module):
-    """Input (B, 12, N) -> output (B, 3) = standardised (H, D1, D2)."""
+class _StatsBranch(nn.Module):
+    """Segment-level statistics (B, 12, K) -> standardised -> FC - ReLU - FC - ReLU."""
 
-    def __init__(self, n_features: int, hidden: int = 64) -> None:
+    def __init__(self, n_in: int, hidden: int) -> None:
         super().__init__()
+        self.register_buffer("mean", torch.zeros(n_in))
+        self.register_buffer("std", torch.ones(n_in))
+        self.net = nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+
+    mean: torch.Tensor
+    std: torch.Tensor
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        z = (s.reshape(s.shape[0], -1) - self.mean) / self.std.clamp_min(1e-9)
+        out: torch.Tensor = self.net(z)
+        return out
+
+
+class TwoBranchCNN(nn.Module):
+    """Input (B, 12, N + n_stats_cols) -> output (B, 3) = standardised (H, D1, D2).
+
+    ``n_features`` is N, the DWT detail columns (it sets the map side S); ``n_stats_cols``
+    (default 0: the paper's network exactly) adds the statistics sub-pipeline.
+    """
+
+    def __init__(
+        self,
+        n_features: int,
+        hidden: int = 64,
+        n_stats_cols: int = 0,
+        stats_hidden: int = 64,
+        branch_dropout: float = 0.0,
+    ) -> None:
+        super().__init__()
+        if not 0.0 <= branch_dropout < 1.0:
+            raise ValueError(f"branch_dropout must be in [0, 1), got {branch_dropout}")
+        if n_stats_cols < 0:
+            raise ValueError(f"n_stats_cols must be >= 0, got {n_stats_cols}")
         self.n_features = int(n_features)
         self.hidden = int(hidden)
+        self.n_stats_cols = int(n_stats_cols)
+        self.stats_hidden = int(stats_hidden) if n_stats_cols else 0
         side = map_side(n_features)
         self.ft_branch = _Branch(side, hidden)
         self.imu_branch = _Branch(side, hidden)
-        self.head = nn.Linear(2 * hidden, 3)
+        self.stats_branch: _StatsBranch | None = (
+            _StatsBranch(12 * self.n_stats_cols, self.stats_hidden) if self.n_stats_cols else None
+        )
+        # dropout on the two conv branches' outputs while training (regularisation; no weights)
+        self.branch_dropout = nn.Dropout(branch_dropout)
+        self.head = nn.Linear(2 * hidden + self.stats_hidden, 3)
+
+    @property
+    def input_width(self) -> int:
+        """Columns of the input matrix: N + n_stats_cols."""
+        return self.n_features + self.n_stats_cols
+
+    def set_stats_normalisation(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Standardisation of the flattened (12 * n_stats_cols) statistics (from training rows)."""
+        if self.stats_branch is None:
+            raise ValueError("this network has no statistics sub-pipeline")
+        self.stats_branch.mean.copy_(mean.reshape(-1))
+        self.stats_branch.std.copy_(std.reshape(-1).clamp_min(1e-6))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if x.ndim != 3 or x.shape[1] != 12 or x.shape[2] != self.n_features:
-            raise ValueError(f"expected input (B, 12, {self.n_features}), got {tuple(x.shape)}")
-        out: torch.Tensor = self.head(torch.cat([self.ft_branch(x[:, :6]), self.imu_branch(x[:, 6:])], dim=1))
+        if x.ndim != 3 or x.shape[1] != 12 or x.shape[2] != self.input_width:
+            raise ValueError(f"expected input (B, 12, {self.input_width}), got {tuple(x.shape)}")
+        n = self.n_features
+        parts = [self.branch_dropout(torch.cat([self.ft_branch(x[:, :6, :n]), self.imu_branch(x[:, 6:, :n])], dim=1))]
+        if self.stats_branch is not None:
+            parts.append(self.stats_branch(x[:, :, n:]))
+        out: torch.Tensor = self.head(torch.cat(parts, dim=1))
         return out
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,7 +21,13 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from monitor.contact.features import DEFAULT_MAX_SEGMENT, SegmentError, feature_length, impact_features
+from monitor.contact.features import (
+    DEFAULT_MAX_SEGMENT,
+    STATS_COLS,
+    SegmentError,
+    feature_length,
+    impact_features,
+)
 from monitor.contact.model import Ref27Net, TwoBranchCNN
 
 __all__ = [
@@ -32,6 +38,9 @@ __all__ = [
     "split_indices",
     "kfold_indices",
     "train_cnn",
+    "train_cnns",
+    "plan_cnn",
+    "CnnPlan",
     "train_ref27",
     "eq4_loss",
     "sensor_noise_std",
@@ -48,9 +57,12 @@ class FeatureSet:
     segments: NDArray[np.int64]  # (n_ok, 2)
 
 
-def build_features(ds: Any, max_segment: int = DEFAULT_MAX_SEGMENT, progress: bool = False) -> FeatureSet:
-    """Segment + DWT every impact of an :class:`~monitor.sim.impacts.ImpactDataset`."""
-    n_feat = feature_length(max_segment)
+def build_features(
+    ds: Any, max_segment: int = DEFAULT_MAX_SEGMENT, progress: bool = False, stats: bool = False
+) -> FeatureSet:
+    """Segment + DWT (+ segment statistics if ``stats``) every impact of an
+    :class:`~monitor.sim.impacts.ImpactDataset`."""
+    n_feat = feature_length(max_segment) + (STATS_COLS if stats else 0)
     rows, idx, segs = [], [], []
     failed: dict[int, str] = {}
     it: Any = range(len(ds))
@@ -66,6 +78,7 @@ def build_features(ds: Any, max_segment: int = DEFAULT_MAX_SEGMENT, progress: bo
                 max_segment=max_segment,
                 ft_rate_hz=ds.ft_rate_hz,
                 imu_rate_hz=ds.imu_rate_hz,
+                stats=stats,
             )
         except SegmentError as e:
             failed[i] = str(e)
@@ -197,16 +210,17 @@ def _fit(
     weight: torch.Tensor | None = None,
     weight_decay: float = 0.0,
     noise: torch.Tensor | None = None,
-    lr_decay: bool = False,
+    lr_decay: bool | str = False,
+    noise_cols: int | None = None,
 ) -> tuple[torch.nn.Module, float, int, list[float]]:
     w = torch.ones(3) if weight is None else weight
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
-    sched = (
-        torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=max(1, patience // 3))
-        if lr_decay
-        else None
-    )
+    sched: Any = None
+    if lr_decay == "cosine":
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=epochs)
+    elif lr_decay:
+        sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=max(1, patience // 3))
     best, best_state, best_epoch, bad = math.inf, copy.deepcopy(net.state_dict()), 0, 0
     hist: list[float] = []
     it: Any = range(epochs)
@@ -225,8 +239,12 @@ def _fit(
             xb = x_tr[b]
             if noise is not None:
                 # physical augmentation: a fresh draw of the sensors' white noise (per impact and
-                # channel, in feature units; an orthogonal DWT keeps white noise white)
-                xb = xb + torch.randn(xb.shape, generator=gen) * noise[b][:, :, None] * (xb != 0)
+                # channel, in feature units; an orthogonal DWT keeps white noise white), on the
+                # detail coefficients only (the segment statistics average it away)
+                nd = xb.shape[2] if noise_cols is None else noise_cols
+                d = xb[:, :, :nd]
+                d = d + torch.randn(d.shape, generator=gen) * noise[b][:, :, None] * (d != 0)
+                xb = torch.cat([d, xb[:, :, nd:]], dim=2)
             opt.zero_grad()
             loss = eq4_loss((net(xb) * t_std + t_mean) * w, y_tr[b] * w)
             loss.backward()  # type: ignore[no-untyped-call]
@@ -236,8 +254,10 @@ def _fit(
         with torch.no_grad():
             val = float(eq4_loss((net(x_va) * t_std + t_mean) * w, y_va * w))
         hist.append(total / perm.numel())
-        if sched is not None:
+        if isinstance(sched, torch.optim.lr_scheduler.ReduceLROnPlateau):
             sched.step(val)
+        elif sched is not None:
+            sched.step()
         if bar is not None:
             bar.set_postfix(train=f"{hist[-1]:.3g}", val=f"{val:.3g}")
         if val < best - 1e-9:
@@ -251,7 +271,54 @@ def _fit(
     return net, best, best_epoch, hist
 
 
+@dataclass
+class CnnPlan:
+    """The fold jobs of one :func:`train_cnn` call, and how to turn their outputs into a result."""
+
+    jobs: list[dict[str, Any]]
+    finish: Callable[[list[Any]], TrainResult]
+
+
 def train_cnn(
+    x: NDArray[np.float32],
+    y_m: NDArray[np.float64],
+    *,
+    workers: int = 1,
+    progress: bool = True,
+    **kwargs: Any,
+) -> TrainResult:
+    """Train the two-branch CNN with k-fold CV; keyword arguments as :func:`plan_cnn`.
+
+    ``workers`` > 1 trains the folds in that many spawned processes of ``threads`` torch
+    threads each; the result is the same as with ``workers = 1`` on the same thread count.
+    """
+    plan = plan_cnn(x, y_m, **kwargs)
+    return plan.finish(_run_jobs(plan.jobs, workers, progress))
+
+
+def train_cnns(plans: Sequence[CnnPlan], workers: int = 1, progress: bool = True) -> list[TrainResult]:
+    """Run the folds of several plans (e.g. the normal-terrain and the millet net) in one pool.
+
+    Longest jobs (most training rows x epochs) are submitted first, so that ``workers``
+    processes stay busy; each fold is seeded, so results equal separate :func:`train_cnn` calls.
+    """
+    flat = [(p, j) for p, plan in enumerate(plans) for j in range(len(plan.jobs))]
+    order = sorted(
+        range(len(flat)),
+        key=lambda k: (
+            -int(plans[flat[k][0]].jobs[flat[k][1]]["x_tr"].shape[0])
+            * int(plans[flat[k][0]].jobs[flat[k][1]]["epochs"])
+        ),
+    )
+    outs = _run_jobs([plans[flat[k][0]].jobs[flat[k][1]] for k in order], workers, progress)
+    per: list[list[Any]] = [[None] * len(plan.jobs) for plan in plans]
+    for k, o in zip(order, outs, strict=True):
+        p, j = flat[k]
+        per[p][j] = o
+    return [plan.finish(per[p]) for p, plan in enumerate(plans)]
+
+
+def plan_cnn(
     x: NDArray[np.float32],
     y_m: NDArray[np.float64],
     *,
@@ -262,41 +329,58 @@ def train_cnn(
     batch: int = 32,
     hidden: int = 64,
     seed: int = 0,
-    progress: bool = True,
     loss: str = "std",
     weight_decay: float = 1e-4,
-    workers: int = 1,
     threads: int = 1,
     noise_std: NDArray[np.float64] | None = None,
-    lr_decay: bool = False,
-) -> TrainResult:
-    """Train the two-branch CNN on ``x`` (n, 12, N) -> ``y_m`` (n, 3) [m] with k-fold CV.
+    lr_decay: bool | str = False,
+    n_stats_cols: int = 0,
+    stats_hidden: int = 64,
+    only_folds: Sequence[int] | None = None,
+    branch_dropout: float = 0.0,
+) -> CnnPlan:
+    """The k-fold jobs training the two-branch CNN on ``x`` (n, 12, N) -> ``y_m`` (n, 3) [m].
 
     ``loss``: ``"mm"`` is Eq. (4) on millimetres as written; ``"std"`` (default) is Eq. (4)
     with each parameter divided by its training-set standard deviation, so that the
     metre-scale slippage of a slipping wheel does not drown the millimetre-scale sinkage.
 
-    ``weight_decay``: AdamW's decoupled weight decay. ``lr_decay``: halve the learning rate
-    when the validation loss has not improved for ``patience // 3`` epochs. ``noise_std``
+    ``weight_decay``: AdamW's decoupled weight decay. ``lr_decay``: ``True`` halves the
+    learning rate when the validation loss has not improved for ``patience // 3`` epochs;
+    ``"cosine"`` anneals it to 0 over ``epochs`` (cosine schedule). ``noise_std``
     (n, 12), optional: each training row gets a fresh draw of white noise of this standard
     deviation per channel at every epoch (feature units before scaling; see
-    :func:`sensor_noise_std`), on its non-padded coefficients. ``workers`` > 1 trains the
-    folds in that many spawned processes of ``threads`` torch threads each; the result is the
-    same as with ``workers = 1`` on the same thread count.
+    :func:`sensor_noise_std`), on its non-padded coefficients.
+
+    ``n_stats_cols``: the last columns of ``x`` that are segment statistics
+    (:func:`~monitor.contact.features.segment_stats`), fed to the network's statistics
+    sub-pipeline (standardised on the training rows); 0: the paper's network.
+    ``only_folds``: train only these folds (quick A/B comparisons on a fold).
     """
     if loss not in ("std", "mm"):
         raise ValueError(f"loss must be 'std' or 'mm', got {loss!r}")
     if x.ndim != 3 or x.shape[1] != 12 or y_m.shape != (x.shape[0], 3):
         raise ValueError(f"x must be (n, 12, N) and y (n, 3); got {x.shape}, {y_m.shape}")
     torch.manual_seed(seed)
-    scale = np.sqrt(np.mean(x.astype(np.float64) ** 2, axis=(0, 2))) + 1e-9
+    n_det = x.shape[2] - n_stats_cols
+    if not 0 <= n_stats_cols < x.shape[2]:
+        raise ValueError(f"n_stats_cols must be in [0, {x.shape[2]}), got {n_stats_cols}")
+    scale = np.sqrt(np.mean(x[:, :, :n_det].astype(np.float64) ** 2, axis=(0, 2))) + 1e-9
     xt = torch.from_numpy((x / scale[None, :, None]).astype(np.float32))
+    s_flat = xt[:, :, n_det:].reshape(x.shape[0], -1)
+    s_mean = s_flat.mean(0) if n_stats_cols else torch.zeros(0)
+    s_std = s_flat.std(0) if n_stats_cols and x.shape[0] > 1 else torch.ones_like(s_mean)
     y_mm = torch.from_numpy((y_m * 1000.0).astype(np.float32))
     t_mean, t_std = y_mm.mean(0), y_mm.std(0).clamp_min(1e-3)
     weight = 1.0 / t_std if loss == "std" else torch.ones(3)
     splits = kfold_indices(x.shape[0], folds, seed) if folds >= 2 else [(np.arange(x.shape[0]), np.arange(x.shape[0]))]
     common = {
-        "n_features": int(x.shape[2]),
+        "n_features": int(n_det),
+        "n_stats_cols": int(n_stats_cols),
+        "stats_hidden": int(stats_hidden),
+        "branch_dropout": float(branch_dropout),
+        "stats_mean": s_mean,
+        "stats_std": s_std,
         "hidden": hidden,
         "t_mean": t_mean,
         "t_std": t_std,
@@ -327,13 +411,27 @@ def train_cnn(
             noise=None if noise is None else noise[tr],
         )
         for k, (tr, va) in enumerate(splits)
+        if only_folds is None or k in only_folds
     ]
-    outs = _run_jobs(jobs, workers, progress)
+    if not jobs:
+        raise ValueError(f"only_folds {only_folds} selects none of the {len(splits)} folds")
+
+    def finish(outs: list[Any]) -> TrainResult:
+        return _finish_cnn(jobs, outs, common, scale, loss)
+
+    return CnnPlan(jobs=jobs, finish=finish)
+
+
+def _finish_cnn(
+    jobs: list[dict[str, Any]], outs: list[Any], common: dict[str, Any], scale: NDArray[np.float64], loss: str
+) -> TrainResult:
+    t_mean, t_std = common["t_mean"], common["t_std"]
     res: TrainResult | None = None
     best_val = math.inf
     records: list[dict[str, Any]] = []
     history: list[list[float]] = []
-    for k, (state, val, ep, hist, err) in enumerate(outs):
+    for job, (state, val, ep, hist, err) in zip(jobs, outs, strict=True):
+        k = int(job["fold"])
         records.append(
             {
                 "fold": k,
@@ -347,7 +445,7 @@ def train_cnn(
         history.append(hist)
         if val < best_val:
             best_val = val
-            net = TwoBranchCNN(x.shape[2], hidden=hidden)
+            net = _make_cnn(common)
             net.load_state_dict(state)
             net.eval()
             res = TrainResult(
@@ -364,13 +462,26 @@ def train_cnn(
     return res
 
 
+def _make_cnn(job: dict[str, Any]) -> TwoBranchCNN:
+    net = TwoBranchCNN(
+        int(job["n_features"]),
+        hidden=int(job["hidden"]),
+        n_stats_cols=int(job.get("n_stats_cols", 0)),
+        stats_hidden=int(job.get("stats_hidden", 64)),
+        branch_dropout=float(job.get("branch_dropout", 0.0)),
+    )
+    if net.n_stats_cols:
+        net.set_stats_normalisation(job["stats_mean"], job["stats_std"])
+    return net
+
+
 def _cnn_fold(
     job: dict[str, Any], progress: bool = False
 ) -> tuple[dict[str, torch.Tensor], float, int, list[float], Any]:
     """Train one cross-validation fold (a top-level function, so that worker processes can run it)."""
     torch.set_num_threads(int(job["threads"]))
     torch.manual_seed(int(job["seed"]))
-    net: torch.nn.Module = TwoBranchCNN(int(job["n_features"]), hidden=int(job["hidden"]))
+    net: torch.nn.Module = _make_cnn(job)
     net, val, ep, hist = _fit(
         net,
         job["x_tr"],
@@ -389,7 +500,8 @@ def _cnn_fold(
         weight=job["weight"],
         weight_decay=float(job["weight_decay"]),
         noise=job.get("noise"),
-        lr_decay=bool(job.get("lr_decay", False)),
+        lr_decay=job.get("lr_decay", False),
+        noise_cols=int(job["n_features"]),
     )
     with torch.no_grad():
         err = (net(job["x_va"]) * job["t_std"] + job["t_mean"] - job["y_va"]).abs().numpy()
