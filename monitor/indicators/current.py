@@ -96,8 +96,10 @@ def _arc_tables(radius_over_k: float, rear_ratio: float) -> tuple[FloatArray, Fl
     inverse, the slip at share q, on the (theta_1, q) grid, shape (_N_TH, _N_Q)."""
     th = np.linspace(_TH_MIN, math.pi / 2, _N_TH)
     fine = np.linspace(-1.0, 1.0, 2 * (_N_S - 1) + 1)
-    m = np.asarray(eq.arc_shear_mobilization(fine[None, :], th[:, None], radius_over_k, 1.0, rear_ratio,
-                                             n_points=65))
+    # one entry angle at a time: the whole grid at once needs ~100 MB of temporaries (a resident
+    # set the allocator keeps for the process's lifetime); row by row the same values
+    m = np.stack([np.asarray(eq.arc_shear_mobilization(fine, t, radius_over_k, 1.0, rear_ratio, n_points=65))
+                  for t in th])
     m = m / m[:, -1:]
     q = np.linspace(_Q_MIN, 1.0, _N_Q)
     inv = np.stack([np.interp(q, np.maximum.accumulate(row), fine) for row in m])   # below a row's range: -1
