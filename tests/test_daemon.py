@@ -44,9 +44,7 @@ def imu_msg(t, yaw=0.0):
 
 def pump(d):
     """Run the main loop body once (what run() does each tick)."""
-    with d._cond:
-        batch = list(d._inbox)
-        d._inbox.clear()
+    batch = d._take_inbox()
     if batch:
         d._process_batch(batch)
     d._watchdog()
@@ -137,6 +135,29 @@ def test_silent_input_goes_stale_within_two_periods_then_recovers():
     assert all(i["level"] == "STALE" for i in out[-1]["indicators"].values())
     drive(d, tr, clock, n=3, t0=2.0)
     assert aws(tr, k)[-1]["state"] == "GRIPPING"
+
+
+def test_a_main_loop_behind_its_inbox_is_not_a_silent_input():
+    """Overload: wheel states wait in the inbox while the loop is busy; the watchdog must not
+    report them STALE (they are not silent), and once taken they give their normal statuses."""
+    d, tr, clock = make()
+    k = Keys("rover")
+    drive(d, tr, clock, n=5)
+    n_before = len(aws(tr, k))
+    for i in range(3):   # arrive while the loop is busy: queued, not processed
+        clock.t += 2.5 * d.rover.sample_period_s
+        t = 1.1 + i * d.rover.sample_period_s
+        tr.publish(k.imu, imu_msg(t))
+        tr.publish(k.wheels, wheel_msg(d.rover, t))
+    d._watchdog()
+    assert len(aws(tr, k)) == n_before              # no UNKNOWN/STALE false alarm
+    pump(d)
+    out = aws(tr, k)[n_before:]
+    assert [o["state"] for o in out] == ["GRIPPING"] * 3
+    # and once the inbox is empty, silence is detected again
+    clock.t += 2.5 * d.rover.sample_period_s
+    pump(d)
+    assert aws(tr, k)[-1]["state"] == "UNKNOWN"
 
 
 def test_imu_silent_makes_gyro_stale_and_state_unknown():

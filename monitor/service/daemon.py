@@ -151,6 +151,7 @@ class Daemon:
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._inbox: deque[tuple[str, bytes, float]] = deque()
+        self._wheels_queued = 0        # wheel-state messages in the inbox, not yet taken by the main loop
         self.stats: dict[str, InputStats] = {
             "wheels": InputStats(self.rover.sample_period_s),
             "imu": InputStats(self.rover.imu_sample_period_s),
@@ -270,7 +271,9 @@ class Daemon:
             if len(self._inbox) >= self.config.queue_depth:
                 old_kind = self._inbox.popleft()[0]
                 self.stats[old_kind].dropped += 1
+                self._wheels_queued -= old_kind == "wheels"
             self._inbox.append((kind, payload, now))
+            self._wheels_queued += kind == "wheels"
             self._cond.notify()
 
     def _on_camera(self, key: str, payload: bytes, attachment: bytes | None) -> None:
@@ -326,14 +329,21 @@ class Daemon:
             with self._cond:
                 if not self._inbox:
                     self._cond.wait(timeout=tick)
-                batch = list(self._inbox)
-                self._inbox.clear()
+            batch = self._take_inbox()
             if batch:
                 cpu0 = time.thread_time()
                 self._process_batch(batch)
                 if batch[-1][0] == "wheels":
                     self._processing_cpu_s.append(time.thread_time() - cpu0)
             self._watchdog()
+
+    def _take_inbox(self) -> list[tuple[str, bytes, float]]:
+        """Everything queued for the main loop, in arrival order (the inbox is left empty)."""
+        with self._cond:
+            batch = list(self._inbox)
+            self._inbox.clear()
+            self._wheels_queued = 0
+        return batch
 
     def stop(self) -> None:
         self._stop.set()
@@ -415,6 +425,10 @@ class Daemon:
 
     def _watchdog(self) -> None:
         """Wheel states overdue: publish what the monitor says now (STALE/UNKNOWN), once a period."""
+        if self._wheels_queued:
+            # wheel states are waiting in the inbox: the main loop is behind (overload), the input
+            # is not silent; a STALE/UNKNOWN status now would be a false alarm
+            return
         period = self.rover.sample_period_s
         now = self.clock()
         due = self._last_wheel_wall is None or now - self._last_wheel_wall > 2.0 * period
