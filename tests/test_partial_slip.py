@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from monitor.config import load_rover, load_soil
 from monitor.indicators import AwsMonitor
 from monitor.indicators import equations as eq
-from monitor.indicators.current import CurrentIndicator
+from monitor.indicators.current import GRIP_VETO_SIGMAS, CurrentIndicator
 from monitor.messages import DriveCommand, ImuSample, WheelStates
 
 ROVER, SOIL = load_rover("fluffy"), load_soil("cmu_sandbox")
@@ -40,15 +40,22 @@ def _rows(ci_slip, front=-1.0, sigma=0.04):
     return slip, np.full((1, 6), sigma)
 
 
-def test_confidence_is_the_normal_cdf_of_the_worst_wheel():
+def _phi(z):
+    return 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
+
+
+def test_confidence_is_the_normal_cdf_of_the_pooled_slip_capped_by_a_gripping_wheel():
     rng = np.random.default_rng(2)
-    for _ in range(50):
+    thr = CI.slip_threshold
+    for _ in range(200):
         ci_slip, sd = rng.uniform(-0.2, 1.0, 4), rng.uniform(0.01, 0.2, 4)
         slip, sigma = _rows(ci_slip)
         sigma[0, CI_WHEELS] = sd
-        z = np.min((ci_slip - CI.slip_threshold) / sd)
+        w = 1.0 / sd**2
+        s_hat, sd_hat = np.sum(w * ci_slip) / np.sum(w), np.sum(w * sd) / np.sum(w)
+        z = min((s_hat - thr) / sd_hat, np.min((ci_slip - thr) / sd) + GRIP_VETO_SIGMAS)
         conf, flag, _ = CI.partial_slip_confidence(slip, sigma)
-        assert conf[0] == pytest.approx(0.5 * (1.0 + math.erf(z / math.sqrt(2.0))), abs=1e-12)
+        assert conf[0] == pytest.approx(_phi(z), abs=1e-12)
         assert flag[0] == (z > 0)
 
 
@@ -57,11 +64,22 @@ def test_closed_form_values_and_the_crisp_boundary():
     assert thr == 0.25                                  # the AWS definition's slip (default)
     conf, flag, n = CI.partial_slip_confidence(*_rows(thr + sd, sigma=sd))
     assert conf[0] == pytest.approx(PHI_1, abs=2e-7) and flag[0] and n[0] == 4
-    # the AND over wheels: one wheel a sigma below the threshold sets the confidence, no flag
+    # pooled: equal sigmas give the plain mean; one wheel a sigma below the threshold does not
+    # veto (its estimate is consistent with slipping): mean thr + 0.15 -> z = 3.75, capped at
+    # Phi(-1 + 2)
     conf, flag, _ = CI.partial_slip_confidence(*_rows([thr + 0.3, thr + 0.2, thr - sd, thr + 0.1], sigma=sd))
+    assert conf[0] == pytest.approx(PHI_1, abs=2e-7) and flag[0]
+    # a wheel three sigmas below the threshold grips: the AWS definition fails, no flag
+    conf, flag, _ = CI.partial_slip_confidence(*_rows([thr + 0.3, thr + 0.2, thr - 3 * sd, thr + 0.1], sigma=sd))
     assert conf[0] == pytest.approx(1.0 - PHI_1, abs=2e-7) and not flag[0]
+    # the pooled mean weights by 1 / sigma^2: a precise wheel counts more than a noisy one
+    slip, sigma = _rows([thr + 0.1, thr - 0.05, thr - 0.05, thr - 0.05])
+    sigma[0, CI_WHEELS] = [0.02, 0.2, 0.2, 0.2]
+    w = np.array([1 / 0.02**2, 1 / 0.2**2, 1 / 0.2**2, 1 / 0.2**2])
+    s_hat = (w @ np.array([thr + 0.1, thr - 0.05, thr - 0.05, thr - 0.05])) / w.sum()
+    assert s_hat > thr and CI.partial_slip_confidence(slip, sigma)[1][0]
     # exactly at the threshold: 0.5, not flagged (the flag needs slip > threshold)
-    conf, flag, _ = CI.partial_slip_confidence(*_rows([thr, thr + 0.1, thr + 0.1, thr + 0.1]))
+    conf, flag, _ = CI.partial_slip_confidence(*_rows([thr, thr, thr, thr]))
     assert conf[0] == 0.5 and not flag[0]
     # without uncertainty the confidence is a step: 1 above, 0 below, 0.5 at the threshold
     for s, want in ((thr + 1e-9, 1.0), (thr - 1e-9, 0.0), (thr, 0.5)):

@@ -30,14 +30,16 @@ Beyond the paper, partial slip (docs/indicators.md): Eq. 3-4 see only *total* sl
 all-wheel slip of 25-60 % draws 56-87 % of I_max. The same contact model read the other way
 round gives each wheel's slip estimate s_k (:meth:`CurrentIndicator.wheel_estimates`, with
 Wong's shear displacement on the rigid wheel's arc) and its standard deviation sigma_k (the
-current noise ``current_noise_a`` through dI/ds, and the model's traction uncertainty). The
-partial-slip confidence is the min over the CI wheels with an observable estimate of
-P(slip_k > s_thr) = Phi((s_k - s_thr) / sigma_k) (0.5 at the crisp boundary s_k = s_thr);
-it says nothing (NaN) when fewer than half of the CI wheels are observable, leaves out wheels
-drawing more than Eq. 4's band above I_max (a current the soil model cannot explain), and runs
-only on terrains with a measured traction entry. The CI flags when Eq. 3-4 hold OR every
-observable CI wheel's estimate exceeds the threshold; its confidence is the max of the two parts
-(fuzzy OR), both published in the status values.
+current noise ``current_noise_a`` through dI/ds, and the model's traction uncertainty). A rigid
+rover's wheels slip alike (one body speed, equal wheel rates), so the partial-slip part pools the
+CI wheels with an observable estimate (inverse-variance mean s_hat, sigma_hat) and its confidence
+is P(slip > s_thr) = Phi((s_hat - s_thr) / sigma_hat) (0.5 at the crisp boundary s_hat = s_thr),
+capped where one wheel's own estimate says it grips (more than GRIP_VETO_SIGMAS below the
+threshold: AWS needs every wheel to slip); it says nothing (NaN) when fewer than half of the CI
+wheels are observable, leaves out wheels drawing more than Eq. 4's band above I_max (a current
+the soil model cannot explain), and runs only on terrains with a measured traction entry. The CI
+flags when Eq. 3-4 hold OR the pooled slip exceeds the threshold with no wheel gripping; its
+confidence is the max of the two parts (fuzzy OR), both published in the status values.
 """
 
 from __future__ import annotations
@@ -53,7 +55,8 @@ from monitor.config import RoverConfig, SoilConfig
 from monitor.indicators import equations as eq
 from monitor.status import IndicatorStatus, Level
 
-__all__ = ["CurrentIndicator", "DEFAULT_SLIP_THRESHOLD", "MODEL_TRACTION_REL_SIGMA", "MIN_OBSERVABLE_FRACTION"]
+__all__ = ["CurrentIndicator", "DEFAULT_SLIP_THRESHOLD", "MODEL_TRACTION_REL_SIGMA", "MIN_OBSERVABLE_FRACTION",
+           "GRIP_VETO_SIGMAS"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -69,6 +72,9 @@ DEFAULT_SLIP_THRESHOLD = 0.25
 # while one calibration patch gives 0.975-1.001 (docs/indicators.md, "Calibration")
 MODEL_TRACTION_REL_SIGMA = 0.05
 MIN_OBSERVABLE_FRACTION = 0.5  # the partial-slip test needs at least this share of the CI wheels observable
+# a wheel whose own estimate is this many sigmas below the threshold grips: it vetoes the pooled
+# "the rover slips" (the AWS definition needs every wheel to slip)
+GRIP_VETO_SIGMAS = 2.0
 
 # the arc-shear tables: entry angles theta_1 on [_TH_MIN, pi/2]; the forward table on slips in [-1, 1],
 # the inverse one on shares q in [_Q_MIN, 1] (q = M(s) / M(1): a locked wheel is -1 / G, -1.3 to -2.5 for
@@ -427,13 +433,20 @@ class CurrentIndicator:
                                 ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.intp]]:
         """The partial-slip part of the CI from per-wheel slip estimates (beyond the paper).
 
-        Per CI wheel (a wheel of an included motor) with an observable estimate, the confidence
-        that it slips more than the threshold s_thr (:attr:`slip_threshold`),
-        c_k = Phi((s_k - s_thr) / sigma_k) (a Gaussian estimate error; 0.5 at s_k = s_thr, a
-        step where sigma_k = 0); the part's confidence is the min over those wheels (the fuzzy
-        AND of "every wheel slips") and it flags when every one of them has s_k > s_thr. With
-        fewer than ``MIN_OBSERVABLE_FRACTION`` of the CI wheels observable it says nothing:
-        confidence NaN, no flag (never a "gripping" made of unobservable wheels).
+        On a rigid rover the wheels' slips are coupled: one body speed, equal commanded wheel
+        rates, so in all-wheel slip every wheel slips by about the same ratio and their estimates
+        differ mainly by their errors (the sand under each wheel, the current noise). The part
+        therefore pools the observable CI wheels (the wheels of included motors): the
+        inverse-variance mean s_hat = sum(s_k / sigma_k^2) / sum(1 / sigma_k^2), with the
+        sigma of a fully correlated error, sigma_hat = sum(sigma_k / sigma_k^2) / sum(1 / sigma_k^2)
+        (conservative: wheels of a side share a track). Its confidence is
+        Phi((s_hat - s_thr) / sigma_hat) (0.5 at s_hat = s_thr, a step where sigma_hat = 0),
+        capped at Phi(z_min + GRIP_VETO_SIGMAS) with z_min the lowest (s_k - s_thr) / sigma_k:
+        a wheel whose own estimate is more than ``GRIP_VETO_SIGMAS`` below the threshold grips,
+        and the AWS definition (every wheel slips) then does not hold. It flags when the
+        confidence exceeds 0.5, i.e. s_hat > s_thr and no wheel grips. With fewer than
+        ``MIN_OBSERVABLE_FRACTION`` of the CI wheels observable it says nothing: confidence NaN,
+        no flag (never a "gripping" made of unobservable wheels).
 
         Parameters
         ----------
@@ -460,17 +473,27 @@ class CurrentIndicator:
                       ) -> tuple[FloatArray, npt.NDArray[np.bool_], npt.NDArray[np.intp]]:
         """:meth:`partial_slip_confidence` on the CI wheels' columns (B, n_ci_wheels); ``z``:
         (s - s_thr) / sigma, computed here when None (sigma > 0 or NaN, as the estimates give)."""
+        thr = self.slip_threshold
         if z is None:
-            z = (s - self.slip_threshold) / sd                      # NaN where s or sigma is NaN
+            z = (s - thr) / sd                                       # NaN where s or sigma is NaN
         if excl is not None:
             z = np.where(excl, np.nan, z)
         obs = z == z
-        # Phi is increasing: the min over the wheels of Phi(z_k) is Phi(min z_k)
-        z_min = np.fmin.reduce(z, axis=-1)
         n_obs = np.add.reduce(obs, axis=-1)
         enough = n_obs >= self._min_observed
-        conf = self._ndtr(np.where(enough, z_min, np.nan))
-        flag = enough & (z_min > 0.0)
+        # inverse-variance pooling; sigma = 0 wheels (no noise) share one large equal weight
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.where(obs, 1.0 / np.maximum(sd, 1e-12) ** 2, 0.0)
+            sw = np.add.reduce(w, axis=-1)
+            s_hat = np.add.reduce(np.where(obs, s, 0.0) * w, axis=-1) / sw
+            sd_hat = np.add.reduce(np.where(obs, sd, 0.0) * w, axis=-1) / sw
+            excess = s_hat - thr
+            z_pool = np.where(excess == 0.0, 0.0, excess / sd_hat)   # sigma_hat = 0: +-inf, a step
+        # Phi is increasing: the cap by the most gripping wheel is Phi(min z_k + veto)
+        z_min = np.fmin.reduce(z, axis=-1)
+        z_all = np.minimum(z_pool, z_min + GRIP_VETO_SIGMAS)
+        conf = self._ndtr(np.where(enough, z_all, np.nan))
+        flag = enough & (z_all > 0.0)
         return np.asarray(conf, dtype=np.float64), np.asarray(flag, dtype=np.bool_), np.asarray(n_obs, dtype=np.intp)
 
     def margins(self, current_a: FloatArray, pitch_rad: FloatArray, i_max_a: FloatArray) -> FloatArray:
