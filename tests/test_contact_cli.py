@@ -83,12 +83,20 @@ def test_train_evaluate_oracle_cli_end_to_end(tmp_path, capsys) -> None:
     assert main([*args, "-q"]) == 0
     m = load_checkpoint(out / "normal.safetensors")
     assert m.meta["n_stats_cols"] == STATS_COLS and m.net.n_stats_cols == STATS_COLS
+    assert m.meta["final_refit"] is True  # default: the shipped net is the refit on the whole 80 %
     info = json.loads((out / "training.json").read_text())
     assert info["schedule"] == "cosine" and set(info["nets"]) == {"normal", "millet"}
+    assert info["nets"]["normal"]["final_refit"]["train_rows"] == info["nets"]["normal"]["train_rows"]
+    assert load_checkpoint(out / "fold_best" / "normal.safetensors").meta["final_refit"] is False
+    assert (out / "fold_best" / "training.json").is_file()
+    assert (out / "fold_best" / "ref27.safetensors").is_file() == (out / "ref27.safetensors").is_file()
     assert main(["contact", "evaluate", str(out), str(tmp_path), "--json", "--threads", "1"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["datasets"]["nm"]["split"] == "test (20 %)"
     assert rep["datasets"]["nm"]["scores"]["all"]["n"] == len(info["nets"]["normal"]["test_index"])
+    # the best fold's model directory is scored on the same test split
+    assert main(["contact", "evaluate", str(out / "fold_best"), str(tmp_path), "--json", "--threads", "1"]) == 0
+    assert json.loads(capsys.readouterr().out)["datasets"]["nm"]["split"] == "test (20 %)"
     assert main(["contact", "oracle", str(tmp_path), "--epochs", "50", "--json"]) == 0
     orc = json.loads(capsys.readouterr().out)
     assert set(orc["inputs"]) == {"control", "control_no_speed", "stats"}

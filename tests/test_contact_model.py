@@ -114,6 +114,54 @@ def test_parallel_folds_match_in_process_and_noise_levels() -> None:
         torch.testing.assert_close(v, both[0].net.state_dict()[k], rtol=0, atol=0)
 
 
+def test_final_refit_trains_on_all_rows_reproducibly() -> None:
+    """The refit sees every training row, runs median(best epoch) + 1 epochs, is seeded."""
+    from monitor.contact.training import _fit, plan_cnn, train_cnns
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(4)
+    x, y = _toy(30, rng)
+    kw = dict(folds=3, epochs=4, patience=4, hidden=4, seed=2, lr_decay="cosine", final_refit=True)
+    plan = plan_cnn(x, y, **kw)
+    a = train_cnns([plan], workers=1, progress=False)[0]
+    assert a.refit is not None and a.fold_best_net is not None
+    n_ep = int(np.median([f["best_epoch"] for f in a.folds])) + 1
+    assert a.refit["train_rows"] == 30 and a.refit["epochs"] == n_ep == a.refit["epochs_run"]
+    assert a.refit["schedule_epochs"] == 4
+    # the refit job's training rows are all of x (normalised), no validation rows
+    job = plan.refit([(None, 0.0, f["best_epoch"], [], None) for f in a.folds])
+    assert job is not None and job["x_tr"].shape[0] == 30 and job["x_va"].shape[0] == 0
+    np.testing.assert_allclose(job["x_tr"].numpy(), x / a.input_scale.numpy()[None, :, None], rtol=1e-6)
+    # reproducible, in-process and in spawned workers alike; and a different net from the best fold
+    b = train_cnns([plan_cnn(x, y, **kw)], workers=2, progress=False)[0]
+    for k, v in a.net.state_dict().items():
+        torch.testing.assert_close(v, b.net.state_dict()[k], rtol=0, atol=0)
+    assert any(not torch.equal(v, a.fold_best_net.state_dict()[k]) for k, v in a.net.state_dict().items())
+    # without the refit, the kept net is the best fold's (the same folds as with it)
+    c = train_cnns([plan_cnn(x, y, **{**kw, "final_refit": False})], workers=1, progress=False)[0]
+    assert c.refit is None and c.fold_best_net is c.net
+    for k, v in c.net.state_dict().items():
+        torch.testing.assert_close(v, a.fold_best_net.state_dict()[k], rtol=0, atol=0)
+    with pytest.raises(ValueError, match="stop_after"):
+        xt, yt = torch.zeros(2, 12, 40), torch.zeros(2, 3)
+        _fit(
+            TwoBranchCNN(40, hidden=4),
+            xt,
+            yt,
+            xt[:0],
+            yt[:0],
+            torch.zeros(3),
+            torch.ones(3),
+            epochs=1,
+            patience=1,
+            lr=1e-3,
+            batch=2,
+            seed=0,
+            desc="",
+            progress=False,
+        )
+
+
 def _save_small(path, n_features: int = 40) -> TwoBranchCNN:
     net = TwoBranchCNN(n_features, hidden=8)
     save_checkpoint(

@@ -76,8 +76,15 @@ def train_models(
     lr: float = 2e-3,
     schedule: str = "cosine",
     branch_dropout: float = 0.8,
+    final_refit: bool = True,
 ) -> dict[str, Any]:
-    """Train the normal-terrain and millet nets (+ the ref. [27] baseline on driving-wheel data)."""
+    """Train the normal-terrain and millet nets (+ the ref. [27] baseline on driving-wheel data).
+
+    With ``final_refit`` the shipped nets (``out/<net>.safetensors``) are the refits on the
+    whole 80 % training split, and the best folds' nets go to ``out/fold_best/`` (a model
+    directory of their own, with the same ``training.json`` and ref. [27] baseline), so that
+    both can be scored on the test split by ``slipmon contact evaluate``.
+    """
     import numpy as np
     import torch
 
@@ -116,6 +123,7 @@ def train_models(
         "lr": lr,
         "schedule": schedule,
         "branch_dropout": branch_dropout,
+        "final_refit": final_refit,
         "nets": {},
     }
     prepared: list[dict[str, Any]] = []
@@ -161,6 +169,7 @@ def train_models(
             noise_std=noise,
             n_stats_cols=n_stats,
             branch_dropout=branch_dropout,
+            final_refit=final_refit,
         )
         prepared.append(
             {
@@ -202,16 +211,25 @@ def train_models(
             "limit": limit,
             "loss": loss,
         }
-        save_checkpoint(
-            out / f"{net_name}.safetensors",
-            res.net,
-            "two_branch_cnn",
-            input_scale=res.input_scale,
-            input_mean=res.input_mean,
-            target_mean=res.target_mean,
-            target_std=res.target_std,
-            meta=meta,
-        )
+        kept = [(out, res.net, {**meta, "final_refit": res.refit is not None})]
+        if res.refit is not None:
+            meta["refit_epochs"] = res.refit["epochs"]
+            kept = [
+                (out, res.net, {**meta, "final_refit": True}),
+                (out / "fold_best", res.fold_best_net or res.net, {**meta, "final_refit": False}),
+            ]
+        for where, net_obj, m in kept:
+            where.mkdir(parents=True, exist_ok=True)
+            save_checkpoint(
+                where / f"{net_name}.safetensors",
+                net_obj,
+                "two_branch_cnn",
+                input_scale=res.input_scale,
+                input_mean=res.input_mean,
+                target_mean=res.target_mean,
+                target_std=res.target_std,
+                meta=m,
+            )
         entry: dict[str, Any] = {
             "dataset": str(path),
             "dataset_sha256_16": meta["dataset_sha256_16"],
@@ -223,6 +241,7 @@ def train_models(
             "limit": limit,
             "folds": res.folds,
             "best_fold": res.best_fold,
+            "final_refit": res.refit,
             "feature_time_s": prep["t_feat"],
             "fold_epochs_run": int(sum(f["epochs_run"] for f in res.folds)),
             "load_average_at_end": list(os.getloadavg()),
@@ -235,25 +254,33 @@ def train_models(
                 base = train_ref27(u, y[wheel_tr], folds=folds, seed=seed)
                 entry["ref27_train_time_s"] = time.perf_counter() - t2
                 entry["ref27_folds"] = base.folds
-                save_checkpoint(
-                    out / "ref27.safetensors",
-                    base.net,
-                    "ref27",
-                    input_scale=base.input_scale,
-                    input_mean=base.input_mean,
-                    target_mean=base.target_mean,
-                    target_std=base.target_std,
-                    meta={"net": "ref27", "hidden": 32, "dataset": str(path), "seed": seed},
-                )
+                for where in [out] + ([out / "fold_best"] if res.refit is not None else []):
+                    save_checkpoint(
+                        where / "ref27.safetensors",
+                        base.net,
+                        "ref27",
+                        input_scale=base.input_scale,
+                        input_mean=base.input_mean,
+                        target_mean=base.target_mean,
+                        target_std=base.target_std,
+                        meta={"net": "ref27", "hidden": 32, "dataset": str(path), "seed": seed},
+                    )
         summary["nets"][net_name] = entry
         if progress:
+            refit_txt = (
+                f"; shipped: refit on {res.refit['train_rows']} rows, {res.refit['epochs']} epochs"
+                if res.refit is not None
+                else "; shipped: the best fold"
+            )
             print(
                 f"{net_name}: {len(ds)} impacts, features {prep['t_feat']:.1f} s, "
-                f"best fold {res.best_fold} (val loss {res.folds[res.best_fold]['val_loss']:.3g})"
+                f"best fold {res.best_fold} (val loss {res.folds[res.best_fold]['val_loss']:.3g}){refit_txt}"
             )
     if progress:
         print(f"CNN training (both nets, {workers} workers): {t_train:.1f} s wall, {cpu_train:.1f} s CPU")
     (out / "training.json").write_text(json.dumps(summary, indent=1))
+    if final_refit:
+        (out / "fold_best" / "training.json").write_text(json.dumps({**summary, "shipped": "fold_best"}, indent=1))
     return summary
 
 
@@ -450,6 +477,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         lr=args.lr,
         schedule=args.schedule,
         branch_dropout=args.branch_dropout,
+        final_refit=args.final_refit,
         wheel_leg=args.wheel_leg,
         limit=args.limit,
         max_segment=args.max_segment,
@@ -554,6 +582,13 @@ def register(sub: Any) -> None:
         "--branch-dropout", type=float, default=0.8, help="dropout on the two conv branches' outputs while training"
     )
     t.add_argument("--weight-decay", type=float, default=1e-2, help="AdamW weight decay")
+    t.add_argument(
+        "--final-refit",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="after the CV, train one net on the whole 80 %% for the median of the folds' best epochs and "
+        "ship it (the best folds' nets go to OUTPUT/fold_best); --no-final-refit ships the best fold (default: on)",
+    )
     t.add_argument(
         "--no-augment",
         action="store_true",

@@ -4,8 +4,10 @@ Protocol: features for every impact; a seeded, mode-stratified 80/20 split; 5-fo
 cross-validation on the 80 % (each fold trains on four fifths with early stopping on the
 fifth's validation loss, AdamW with weight decay, batch 32, optional sensor-noise
 augmentation; folds optionally in parallel worker processes); the fold with the lowest
-validation loss is the model kept; the 20 % test split is scored by
-``slipmon contact evaluate``. Loss: Eq. (4), the summed squared error of H, D1, D2
+validation loss is the model kept, unless a final refit is asked for (``final_refit``): then
+one more network is trained on the whole 80 % for the median of the folds' best epochs
+(same schedule, no validation rows, no early stopping) and that one is kept; the 20 % test
+split is scored by ``slipmon contact evaluate``. Loss: Eq. (4), the summed squared error of H, D1, D2
 (computed in millimetres; same minimiser as in metres). Deterministic for a seed on one thread count.
 """
 
@@ -189,6 +191,8 @@ class TrainResult:
     folds: list[dict[str, Any]] = field(default_factory=list)
     best_fold: int = 0
     history: list[list[float]] = field(default_factory=list)
+    refit: dict[str, Any] | None = None  # the final refit's record; ``net`` is then the refit
+    fold_best_net: torch.nn.Module | None = None  # the best fold's network (``net`` without a refit)
 
 
 def _fit(
@@ -212,7 +216,14 @@ def _fit(
     noise: torch.Tensor | None = None,
     lr_decay: bool | str = False,
     noise_cols: int | None = None,
+    stop_after: int | None = None,
 ) -> tuple[torch.nn.Module, float, int, list[float]]:
+    """Train ``net``; early stopping on the validation loss, or, with no validation rows,
+    ``stop_after`` epochs of the ``epochs``-long schedule and the last state kept (val = nan)."""
+    no_val = x_va.shape[0] == 0
+    if no_val and stop_after is None:
+        raise ValueError("training without validation rows needs stop_after (the epoch count)")
+    n_run = epochs if stop_after is None else min(int(stop_after), epochs)
     w = torch.ones(3) if weight is None else weight
     gen = torch.Generator().manual_seed(seed)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
@@ -223,7 +234,7 @@ def _fit(
         sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=max(1, patience // 3))
     best, best_state, best_epoch, bad = math.inf, copy.deepcopy(net.state_dict()), 0, 0
     hist: list[float] = []
-    it: Any = range(epochs)
+    it: Any = range(n_run)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -251,9 +262,16 @@ def _fit(
             opt.step()
             total += float(loss.detach()) * b.numel()
         net.eval()
+        hist.append(total / perm.numel())
+        if no_val:
+            if sched is not None and not isinstance(sched, torch.optim.lr_scheduler.ReduceLROnPlateau):
+                sched.step()
+            best, best_epoch = math.nan, ep
+            if bar is not None:
+                bar.set_postfix(train=f"{hist[-1]:.3g}")
+            continue
         with torch.no_grad():
             val = float(eq4_loss((net(x_va) * t_std + t_mean) * w, y_va * w))
-        hist.append(total / perm.numel())
         if isinstance(sched, torch.optim.lr_scheduler.ReduceLROnPlateau):
             sched.step(val)
         elif sched is not None:
@@ -266,17 +284,23 @@ def _fit(
             bad += 1
             if bad >= patience:
                 break
-    net.load_state_dict(best_state)
+    if not no_val:
+        net.load_state_dict(best_state)
     net.eval()
     return net, best, best_epoch, hist
 
 
 @dataclass
 class CnnPlan:
-    """The fold jobs of one :func:`train_cnn` call, and how to turn their outputs into a result."""
+    """The fold jobs of one :func:`train_cnn` call, and how to turn their outputs into a result.
+
+    ``refit(outs)``: the final-refit job given the folds' outputs (``None``: no refit);
+    ``finish(outs, refit_out)``: the result from the folds' (and the refit's) outputs.
+    """
 
     jobs: list[dict[str, Any]]
-    finish: Callable[[list[Any]], TrainResult]
+    finish: Callable[[list[Any], Any], TrainResult]
+    refit: Callable[[list[Any]], dict[str, Any] | None] = lambda outs: None
 
 
 def train_cnn(
@@ -292,8 +316,7 @@ def train_cnn(
     ``workers`` > 1 trains the folds in that many spawned processes of ``threads`` torch
     threads each; the result is the same as with ``workers = 1`` on the same thread count.
     """
-    plan = plan_cnn(x, y_m, **kwargs)
-    return plan.finish(_run_jobs(plan.jobs, workers, progress))
+    return train_cnns([plan_cnn(x, y_m, **kwargs)], workers=workers, progress=progress)[0]
 
 
 def train_cnns(plans: Sequence[CnnPlan], workers: int = 1, progress: bool = True) -> list[TrainResult]:
@@ -301,6 +324,7 @@ def train_cnns(plans: Sequence[CnnPlan], workers: int = 1, progress: bool = True
 
     Longest jobs (most training rows x epochs) are submitted first, so that ``workers``
     processes stay busy; each fold is seeded, so results equal separate :func:`train_cnn` calls.
+    The plans' final refits (which need every fold's best epoch) then run in a second round.
     """
     flat = [(p, j) for p, plan in enumerate(plans) for j in range(len(plan.jobs))]
     order = sorted(
@@ -315,7 +339,16 @@ def train_cnns(plans: Sequence[CnnPlan], workers: int = 1, progress: bool = True
     for k, o in zip(order, outs, strict=True):
         p, j = flat[k]
         per[p][j] = o
-    return [plan.finish(per[p]) for p, plan in enumerate(plans)]
+    todo: list[tuple[int, dict[str, Any]]] = []
+    for p, plan in enumerate(plans):
+        job = plan.refit(per[p])
+        if job is not None:
+            todo.append((p, job))
+    todo.sort(key=lambda pj: -int(pj[1]["x_tr"].shape[0]) * int(pj[1]["stop_after"]))
+    refit_outs: list[Any] = [None] * len(plans)
+    for (p, _), o in zip(todo, _run_jobs([j for _, j in todo], workers, progress), strict=True):
+        refit_outs[p] = o
+    return [plan.finish(per[p], refit_outs[p]) for p, plan in enumerate(plans)]
 
 
 def plan_cnn(
@@ -338,6 +371,7 @@ def plan_cnn(
     stats_hidden: int = 64,
     only_folds: Sequence[int] | None = None,
     branch_dropout: float = 0.0,
+    final_refit: bool = False,
 ) -> CnnPlan:
     """The k-fold jobs training the two-branch CNN on ``x`` (n, 12, N) -> ``y_m`` (n, 3) [m].
 
@@ -356,6 +390,12 @@ def plan_cnn(
     (:func:`~monitor.contact.features.segment_stats`), fed to the network's statistics
     sub-pipeline (standardised on the training rows); 0: the paper's network.
     ``only_folds``: train only these folds (quick A/B comparisons on a fold).
+
+    ``final_refit``: after the folds, train one more network on all rows of ``x`` for
+    ``median(best epoch) + 1`` epochs of the same ``epochs``-long schedule (the epoch count
+    the folds' early stopping chose; no validation rows, so no early stopping) and keep it
+    as :attr:`TrainResult.net`; the best fold's network stays in ``fold_best_net``.
+    Normalisation (input scale, statistics, targets) is from all rows either way.
     """
     if loss not in ("std", "mm"):
         raise ValueError(f"loss must be 'std' or 'mm', got {loss!r}")
@@ -416,10 +456,50 @@ def plan_cnn(
     if not jobs:
         raise ValueError(f"only_folds {only_folds} selects none of the {len(splits)} folds")
 
-    def finish(outs: list[Any]) -> TrainResult:
-        return _finish_cnn(jobs, outs, common, scale, loss)
+    n_folds = len(splits)
 
-    return CnnPlan(jobs=jobs, finish=finish)
+    def refit(outs: list[Any]) -> dict[str, Any] | None:
+        if not final_refit:
+            return None
+        n_ep = int(round(float(np.median([o[2] for o in outs])))) + 1
+        return dict(
+            common,
+            x_tr=xt,
+            y_tr=y_mm,
+            x_va=xt[:0],
+            y_va=y_mm[:0],
+            seed=seed * 100 + n_folds,
+            fold=n_folds,
+            n_folds=n_folds,
+            noise=noise,
+            stop_after=n_ep,
+            desc="final refit",
+        )
+
+    def finish(outs: list[Any], refit_out: Any = None) -> TrainResult:
+        res = _finish_cnn(jobs, outs, common, scale, loss)
+        res.fold_best_net = res.net
+        if refit_out is not None:
+            job = refit(outs)
+            if job is None:
+                raise RuntimeError("a refit output without a refit job")
+            state, _val, ep, hist, _err = refit_out
+            net = _make_cnn(common)
+            net.load_state_dict(state)
+            net.eval()
+            res.net = net
+            res.refit = {
+                "epochs": int(job["stop_after"]),
+                "schedule_epochs": int(job["epochs"]),
+                "epochs_run": len(hist),
+                "last_epoch": int(ep),
+                "train_rows": int(job["x_tr"].shape[0]),
+                "seed": int(job["seed"]),
+                "train_loss_last": float(hist[-1]) if hist else math.nan,
+            }
+        return res
+
+    return CnnPlan(jobs=jobs, finish=finish, refit=refit)
 
 
 def _finish_cnn(
@@ -495,14 +575,17 @@ def _cnn_fold(
         lr=float(job["lr"]),
         batch=int(job["batch"]),
         seed=int(job["seed"]),
-        desc=f"fold {job['fold'] + 1}/{job['n_folds']}",
+        desc=str(job.get("desc", f"fold {job['fold'] + 1}/{job['n_folds']}")),
         progress=progress,
         weight=job["weight"],
         weight_decay=float(job["weight_decay"]),
         noise=job.get("noise"),
         lr_decay=job.get("lr_decay", False),
         noise_cols=int(job["n_features"]),
+        stop_after=job.get("stop_after"),
     )
+    if job["x_va"].shape[0] == 0:
+        return net.state_dict(), val, ep, hist, np.zeros((0, 3), np.float32)
     with torch.no_grad():
         err = (net(job["x_va"]) * job["t_std"] + job["t_mean"] - job["y_va"]).abs().numpy()
     return net.state_dict(), val, ep, hist, err
