@@ -12,6 +12,7 @@ BENCHMARKS: dict[str, str] = {
     "daemon": "monitor.bench.daemon",
     "sinkage": "monitor.bench.sinkage",
     "contact": "monitor.bench.contact",
+    "live": "monitor.bench.live",
 }
 
 

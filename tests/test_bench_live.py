@@ -1,0 +1,34 @@
+"""``slipmon bench live`` on a short simulated log: the daemon path agrees with the batch path
+(no timing is asserted)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from monitor.bench.live import main
+from monitor.logs.io import write_log
+from monitor.sim.scenario import scenario_from_dict
+from monitor.sim.world import run_metadata, simulate
+
+
+def test_bench_live_runs_and_the_daemon_path_equals_the_batch_path(tmp_path, capsys):
+    sc = scenario_from_dict({"name": "climb", "rover": "fluffy", "soil": "cmu_sandbox", "seed": 3,
+                             "duration_s": 6.0, "drive": {"speed_m_s": 0.06},
+                             "terrain": {"profile": "slope", "approach_m": 0.1, "length_m": 2.0,
+                                         "slope_deg": 8.0, "layer_depth_m": 0.02}})
+    run = simulate(sc)
+    log = tmp_path / "climb.mcap"
+    write_log(log, run.messages(), run_metadata(run))
+    assert main(["--log", str(log), "--samples", "60", "--repeat", "1", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["wheel_states"] == 60 and res["messages"] > 60
+    assert res["daemon_flags_equal_batch_flags"] is True
+    assert res["partial_slip_applicable"] is True           # the CMU sand is calibrated for Fluffy
+    assert all(v > 0 for v in res["cpu_us_per_wheel_state"].values())
+
+
+def test_bench_live_refuses_a_missing_log(tmp_path):
+    with pytest.raises(ValueError, match="no such file"):
+        main(["--log", str(tmp_path / "none.mcap")])
