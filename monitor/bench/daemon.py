@@ -341,11 +341,11 @@ def run(args: argparse.Namespace) -> int:
         sub.stdin.flush()
         got = json.loads(sub.stdout.readline())
     finally:
-        for p in (sub, relay):
-            if p is not None:
-                if p.poll() is None:
-                    p.kill()
-                p.communicate(timeout=10)     # reaps it and closes its pipes
+        for proc in (sub, relay):
+            if proc is not None:
+                if proc.poll() is None:
+                    proc.kill()
+                proc.communicate(timeout=10)     # reaps it and closes its pipes
         daemon.terminate()
         daemon.communicate(timeout=10)
         daemon_cfg.unlink(missing_ok=True)
@@ -393,8 +393,8 @@ def run(args: argparse.Namespace) -> int:
         pm = res["daemon_processing_ms"] or {}
         print(f"  inside the daemon (wheel state received -> AWS handed to Zenoh, last {pm.get('n')}): "
               f"p50 {pm.get('p50')} ms  p99 {pm.get('p99')} ms")
-        pc = res["daemon_processing_cpu_ms"] or {}
-        print(f"  main thread CPU per wheel-state batch: p50 {pc.get('p50')} ms  p99 {pc.get('p99')} ms")
+        pcpu = res["daemon_processing_cpu_ms"] or {}
+        print(f"  main thread CPU per wheel-state batch: p50 {pcpu.get('p50')} ms  p99 {pcpu.get('p99')} ms")
         print(f"  bare Zenoh hop:            p50 {h['p50']:.3f} ms  p99 {h['p99']:.3f} ms  "
               f"(ratio p50 {res['p50_ratio_vs_bare_hop']:.1f}x, p99 {res['p99_ratio_vs_bare_hop']:.1f}x)")
         r = res["relay_ms"]
