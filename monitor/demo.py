@@ -142,7 +142,7 @@ def run_demo(rover: str = "fluffy", soil: str = "dry_sand", duration_s: float = 
 
     from monitor.service.config import DaemonConfig, Keys, ZenohSettings
     from monitor.service.runner import client_settings, query_status, run_daemon
-    from monitor.service.transport import zenoh_config
+    from monitor.service.transport import matched, zenoh_config
 
     if scenario == "builtin":
         desc, rover, soil, msgs, truth = _builtin_drive(rover, soil, duration_s, slope_deg, speed_m_s, seed)
@@ -180,7 +180,7 @@ def run_demo(rover: str = "fluffy", soil: str = "dry_sand", duration_s: float = 
                     "cmd": session.declare_publisher(keys.cmd)}
             query_status(client, cfg.prefix, timeout_s=10.0)          # handshake: the daemon answers us
             deadline = time.monotonic() + 10.0
-            while not pubs["wheels"].matching_status.matching and time.monotonic() < deadline:
+            while not matched(pubs["wheels"]) and time.monotonic() < deadline:
                 time.sleep(0.01)
             t0 = time.monotonic()
             last_key: tuple[Any, ...] | None = None
@@ -224,9 +224,9 @@ def run_demo(rover: str = "fluffy", soil: str = "dry_sand", duration_s: float = 
                 drain()
                 time.sleep(0.02)
             status = query_status(client, cfg.prefix, part="inputs", timeout_s=5.0)
-            sub.undeclare()
+            sub.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub: untyped
             for p in pubs.values():
-                p.undeclare()
+                p.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub: untyped
         inputs = status["inputs"]
         print(f"daemon counters: wheels accepted {inputs['wheels']['accepted']}, imu {inputs['imu']['accepted']}, "
               f"cmd {inputs['cmd']['accepted']}; rejected "

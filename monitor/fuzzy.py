@@ -698,7 +698,7 @@ def _centroid_fast(u: FloatArray, mfs: FloatArray, c: FloatArray,
     # skfuzzy: sum of the upsampled output membership == 0 -> EmptyMembershipError -> undefined.
     # A crossing at a cut c > 0 implies a grid point with membership >= c, so the grid decides.
     out[~np.any(y > 0, axis=1)] = np.nan
-    return out
+    return np.asarray(out, dtype=np.float64)
 
 
 def _upsampled(u: FloatArray, mfs: FloatArray, c: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -736,10 +736,10 @@ def _defuzz_dense(u: FloatArray, mfs: FloatArray, c: FloatArray, method: str) ->
         ymax = np.max(np.where(keep, ys, -np.inf), axis=1, keepdims=True)
         at_max = keep & (ys == ymax)
         if method == "mom":
-            return np.sum(np.where(at_max, xs, 0.0), axis=1) / np.sum(at_max, axis=1)
+            return np.asarray(np.sum(np.where(at_max, xs, 0.0), axis=1) / np.sum(at_max, axis=1), dtype=np.float64)
         if method == "som":
-            return np.min(np.where(at_max, xs, np.inf), axis=1)
-        return np.max(np.where(at_max, xs, -np.inf), axis=1)
+            return np.asarray(np.min(np.where(at_max, xs, np.inf), axis=1), dtype=np.float64)
+        return np.asarray(np.max(np.where(at_max, xs, -np.inf), axis=1), dtype=np.float64)
 
     # bisector, replicating skfuzzy.defuzzify.bisector on the de-duplicated grid.
     x1, x2 = xs[:, :-1], xs[:, 1:]

@@ -203,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
     from monitor.demo import free_port
     from monitor.messages import ImuSample, WheelStates
     from monitor.service.runner import client_settings, query_status
-    from monitor.service.transport import zenoh_config
+    from monitor.service.transport import matched, zenoh_config
 
     rover = load_rover("fluffy")
     port = free_port()
@@ -257,8 +257,7 @@ def run(args: argparse.Namespace) -> int:
             pf = [(z.declare_publisher(f"{prefix}/leg/leg{i}/ft"), z.declare_publisher(f"{prefix}/leg/leg{i}/imu"))
                   for i in range(args.legs)]
             deadline = time.monotonic() + 20
-            while not (pw.matching_status.matching and ph.matching_status.matching
-                       and pr.matching_status.matching):
+            while not (matched(pw) and matched(ph) and matched(pr)):
                 if time.monotonic() > deadline:
                     raise SystemExit("publishers never matched")
                 time.sleep(0.01)

@@ -11,6 +11,7 @@ on one array of ``--batch`` inputs; scalar: one call per input (the daemon's cas
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -76,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         ref_values = np.array(reference())
         t_ref = _best(reference, max(1, args.repeat // 2)) / n_ref
         batch_out = evaluate(x)["confidence"]
-        t_batch = _best(lambda evaluate=evaluate, x=x: evaluate(x), args.repeat) / args.batch
+        t_batch = _best(functools.partial(evaluate, x), args.repeat) / args.batch
         n_scalar = min(2000, args.batch)
 
         def scalar(evaluate: Any = evaluate, x: dict[str, Any] = x, n: int = n_scalar,

@@ -25,7 +25,7 @@ def _cmd(args: argparse.Namespace) -> int:
 
     rover, soil = load_rover(args.rover), load_soil(args.soil)
     ei, gi, ci = EncoderIndicator(rover), GyroIndicator(rover), CurrentIndicator(rover, soil)
-    imax = ci.max_traction_current_a(math.radians(args.pitch_deg)) if ci.applicable else []
+    imax: Any = ci.max_traction_current_a(math.radians(args.pitch_deg)) if ci.applicable else []
     info = {
         "rover": rover.name,
         "soil": soil.name,

@@ -62,7 +62,7 @@ class EncoderIndicator:
 
     def longitudinal_speeds(self, rate_rad_s: FloatArray, steer_rad: FloatArray) -> FloatArray:
         """V' = (omega R) cos(phi) per wheel; arrays (..., n_wheels) in, same shape out [m/s]."""
-        return rate_rad_s * self._radius * np.cos(steer_rad)
+        return np.asarray(rate_rad_s * self._radius * np.cos(steer_rad), dtype=np.float64)
 
     def reference_speed(self, v_long: FloatArray, commanded_speed_m_s: FloatArray) -> FloatArray:
         """v_ref = max(|commanded speed|, mean |V'|, floor): the speed the break points scale with.

@@ -60,7 +60,7 @@ class GyroIndicator:
     def pair_turn_rates(self, rate_rad_s: FloatArray, steer_rad: FloatArray) -> FloatArray:
         """Eq. 1 per pair from wheel rates: (B, n_wheels) -> (B, n_pairs) [rad/s], CCW positive."""
         v_long = rate_rad_s * self._radius * np.cos(steer_rad)
-        return (v_long[..., self._right] - v_long[..., self._left]) / self._b
+        return np.asarray((v_long[..., self._right] - v_long[..., self._left]) / self._b, dtype=np.float64)
 
     def confidences(self, rate_rad_s: FloatArray, steer_rad: FloatArray, yaw_rate_rad_s: FloatArray,
                     commanded_speed_m_s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:

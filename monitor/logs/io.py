@@ -304,11 +304,11 @@ class LogReader:
                     schemas[rec.id] = rec
                 elif isinstance(rec, Channel):
                     sc = schemas.get(rec.schema_id)
-                    known = self._check_channel(rec.topic, sc.name if sc else "", sc.encoding if sc else "",
-                                                sc.data if sc else b"", rec.message_encoding)
-                    chans[rec.id] = (rec.topic, known is not None)
-                    if known is not None:
-                        self.channels[rec.topic] = known
+                    checked = self._check_channel(rec.topic, sc.name if sc else "", sc.encoding if sc else "",
+                                                  sc.data if sc else b"", rec.message_encoding)
+                    chans[rec.id] = (rec.topic, checked is not None)
+                    if checked is not None:
+                        self.channels[rec.topic] = checked
         if block:
             yield block
 

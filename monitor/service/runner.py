@@ -23,7 +23,7 @@ from typing import Any
 
 from monitor.service.config import DaemonConfig, Keys, ZenohSettings
 from monitor.service.daemon import Daemon
-from monitor.service.transport import ZenohTransport, zenoh_config
+from monitor.service.transport import ZenohTransport, matched, zenoh_config
 
 __all__ = ["run_daemon", "query_status", "record", "replay", "client_settings", "install_signal_handlers"]
 
@@ -166,7 +166,7 @@ def record(settings: ZenohSettings, keys: Iterable[str], out: str | Path, stop: 
                 flush(math.inf)
         finally:
             for s in subs:
-                s.undeclare()
+                s.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub: untyped
     return counts
 
 
@@ -194,7 +194,7 @@ def replay(settings: ZenohSettings, log_path: str | Path, prefix: str = "rover",
         pubs = {name: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK)
                 for name, k in topic_key.items()}
         deadline = time.monotonic() + wait_for_subscribers_s
-        while not pubs["wheels"].matching_status.matching and time.monotonic() < deadline and not stop.is_set():
+        while not matched(pubs["wheels"]) and time.monotonic() < deadline and not stop.is_set():
             time.sleep(0.01)
         t0_wall = time.monotonic()
         t0_log: float | None = None
@@ -216,5 +216,5 @@ def replay(settings: ZenohSettings, log_path: str | Path, prefix: str = "rover",
             pub.put(payload)
             n += 1
         for p in pubs.values():
-            p.undeclare()
+            p.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub: untyped
     return n

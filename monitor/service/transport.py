@@ -17,7 +17,7 @@ from typing import Any, Protocol
 
 from monitor.service.config import ZenohSettings
 
-__all__ = ["Transport", "ZenohTransport", "InMemoryTransport", "zenoh_config", "Publisher"]
+__all__ = ["Transport", "ZenohTransport", "InMemoryTransport", "zenoh_config", "Publisher", "matched"]
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +38,12 @@ class Transport(Protocol):
     def declare_token(self, key_expr: str) -> None: ...
 
     def close(self) -> None: ...
+
+
+def matched(publisher: Any) -> bool:
+    """Whether a zenoh publisher has matching subscribers now (its ``matching_status``; the
+    package's type stub calls that a bool, it is a ``MatchingStatus``)."""
+    return bool(publisher.matching_status.matching)
 
 
 def zenoh_config(settings: ZenohSettings) -> Any:
@@ -137,7 +143,7 @@ class ZenohTransport:
                 except Exception:
                     pass
             self._entities.clear()
-            self.session.close()
+            self.session.close()  # type: ignore[no-untyped-call]  # (zenoh's stub has no annotations)
         for t in self._threads:
             t.join(timeout=1.0)
 
