@@ -81,9 +81,14 @@ def run(args: argparse.Namespace) -> int:
     if n_w == 0:
         raise ValueError(f"{path}: no wheel-state messages")
 
+    partial_applicable = False
+
     def daemon_path(partial: bool) -> tuple[float, list[bool | None]]:
+        nonlocal partial_applicable
         m = AwsMonitor(rover, soil)
-        if not partial:
+        if partial:
+            partial_applicable = bool(m.current.partial_applicable)
+        else:
             m.current.partial_applicable = False
         flags: list[bool | None] = []
         t0 = time.process_time()
@@ -112,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
     per = {k: 1e6 * v / n_w for k, v in best.items()}
     res = {
         "log": str(path), "rover": rover.name, "soil": soil.name, "wheel_states": n_w, "messages": len(msgs),
-        "partial_slip_applicable": bool(AwsMonitor(rover, soil).current.partial_applicable),
+        "partial_slip_applicable": partial_applicable,
         "cpu_us_per_wheel_state": {k: round(v, 1) for k, v in per.items()},
         "ratio_daemon_vs_batch": round(per["daemon path"] / per["batch path (replay_columns)"], 2),
         "ratio_partial_slip_part": round(per["daemon path"] / per["daemon path, Eq. 3-4 only"], 3),

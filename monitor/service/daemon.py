@@ -326,10 +326,7 @@ class Daemon:
         stop = stop or self._stop
         tick = min(0.05, self.rover.sample_period_s / 2)
         while not stop.is_set() and not self._stop.is_set():
-            with self._cond:
-                if not self._inbox:
-                    self._cond.wait(timeout=tick)
-            batch = self._take_inbox()
+            batch = self._take_inbox(wait_s=tick)
             if batch:
                 cpu0 = time.thread_time()
                 self._process_batch(batch)
@@ -337,9 +334,12 @@ class Daemon:
                     self._processing_cpu_s.append(time.thread_time() - cpu0)
             self._watchdog()
 
-    def _take_inbox(self) -> list[tuple[str, bytes, float]]:
-        """Everything queued for the main loop, in arrival order (the inbox is left empty)."""
+    def _take_inbox(self, wait_s: float = 0.0) -> list[tuple[str, bytes, float]]:
+        """Everything queued for the main loop, in arrival order (the inbox is left empty);
+        waits up to ``wait_s`` for a first message when the inbox is empty."""
         with self._cond:
+            if not self._inbox and wait_s > 0:
+                self._cond.wait(timeout=wait_s)
             batch = list(self._inbox)
             self._inbox.clear()
             self._wheels_queued = 0
