@@ -172,3 +172,40 @@ def test_benchmark_baseline_and_ablations_give_the_same_scores(sim_log, capsys):
     assert len(rows) >= 6 and all(same for _, _, same in rows)
     out = capsys.readouterr().out
     assert "same scores and errors: yes" in out and "NO" not in out
+
+
+def test_report_writes_markdown_plots_and_json(sim_log, tmp_path, capsys):
+    """``--report DIR``: report.md with the score table, the Fig. 12/14-like PNG, evaluation.json."""
+    import cv2
+
+    from monitor.cli import main
+    from monitor.logs import LogReader
+
+    path, _ = sim_log
+    out = tmp_path / "rep"
+    assert main(["evaluate", str(path), "--json", "--no-progress", "--report", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    md = (out / "report.md").read_text()
+    saved = json.loads((out / "evaluation.json").read_text())
+    assert saved["scores"] == printed["scores"]
+    for name in ("encoder", "gyro", "current", "fused"):
+        s = printed["scores"][name]
+        pct = "-" if s["correct_pct"] is None else f"{s['correct_pct']:.1f}"
+        fp = "-" if s["false_positive_pct"] is None else f"{s['false_positive_pct']:.1f}"
+        assert f"| {name} | {pct} | {fp} |" in md
+    assert "![indicators](indicators.png)" in md
+    img = cv2.imread(str(out / "indicators.png"), cv2.IMREAD_UNCHANGED)
+    assert img is not None and img.shape[0] > img.shape[1] > 400   # five stacked panels, 10 x 13 in at 80 dpi
+    assert float(img[..., :3].std()) > 5.0   # something was drawn
+
+    # without ground truth the report holds flag rates instead of scores
+    reader = LogReader(path)
+    meta = dict(reader.metadata)
+    meta["ground_truth"] = "none"
+    p = tmp_path / "notruth.mcap"
+    write_log(p, [m for m in reader.messages() if not m[0].startswith("truth/")], meta)
+    out2 = tmp_path / "rep2"
+    assert main(["evaluate", str(p), "--no-progress", "--report", str(out2)]) == 0
+    md2 = (out2 / "report.md").read_text()
+    assert "No ground truth: flag rates only." in md2 and "| fused |" in md2
+    assert (out2 / "indicators.png").stat().st_size > 1000
