@@ -21,19 +21,26 @@ import time
 from dataclasses import dataclass
 from typing import Any, TextIO
 
-__all__ = ["register", "run_demo", "free_port"]
+__all__ = ["DEFAULT_SCENARIO", "register", "run_demo", "free_port"]
+
+#: What ``slipmon demo`` drives with no arguments: the world simulator (terramechanics, rocker-bogie
+#: loads, the sensors' noise) on the paper's 12 deg tilt-platform experiment, on the calibrated sand
+DEFAULT_SCENARIO = "slope_12deg"
 
 
 def register(sub: Any) -> None:
     p = sub.add_parser("demo", help="daemon + simulated rover over Zenoh on loopback, printing live AWS flags")
-    p.add_argument("--scenario", default="builtin",
-                   help="'builtin' (default: a compact drive, 2 m flat then a sandy slope, --slope-deg) or a "
-                        "world-simulator scenario from configs/scenarios (e.g. slope_12deg, mounds, gi_turn_strings)")
-    p.add_argument("--rover", default="fluffy", help="rover config name or path (default: fluffy)")
-    p.add_argument("--soil", default="dry_sand", help="soil config name or path (default: dry_sand)")
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO,
+                   help=f"a world-simulator scenario from configs/scenarios (default: {DEFAULT_SCENARIO}, the paper's "
+                        "tilt platform: 2 m flat, then a 12 deg sandy slope; others e.g. slope_06deg, mounds, "
+                        "gi_turn_strings), or 'builtin': a compact kinematic drive set by --rover, --soil, "
+                        "--slope-deg and --speed")
+    p.add_argument("--rover", default="fluffy", help="rover config name or path, builtin drive (default: fluffy)")
+    p.add_argument("--soil", default="dry_sand", help="soil config name or path, builtin drive (default: dry_sand)")
     p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default: 60)")
-    p.add_argument("--slope-deg", type=float, default=12.0, help="slope after the flat approach (default: 12)")
-    p.add_argument("--speed", type=float, default=0.06, help="commanded speed in m/s (default: 0.06)")
+    p.add_argument("--slope-deg", type=float, default=12.0,
+                   help="slope after the flat approach, builtin drive (default: 12)")
+    p.add_argument("--speed", type=float, default=0.06, help="commanded speed in m/s, builtin drive (default: 0.06)")
     p.add_argument("--speedup", type=float, default=10.0, help="x real time (default: 10)")
     p.add_argument("--seed", type=int, default=1)
     p.set_defaults(func=_cmd)
@@ -109,6 +116,8 @@ def _world_drive(name: str, duration_s: float,
     sc = load_scenario(name)
     if seed is not None:
         sc = dataclasses.replace(sc, seed=seed)
+    if duration_s < sc.duration_s:
+        sc = dataclasses.replace(sc, duration_s=max(duration_s, 1.0))   # simulate only what is shown
     run = simulate(sc)
     msgs: list[tuple[str, float, dict[str, Any]]] = []
     truth: dict[float, _Truth] = {}
@@ -137,7 +146,7 @@ def _config_files(sc: Any) -> tuple[str, str]:
 
 def run_demo(rover: str = "fluffy", soil: str = "dry_sand", duration_s: float = 60.0, slope_deg: float = 12.0,
              speed_m_s: float = 0.06, seed: int = 1, speedup: float = 10.0, out: TextIO = sys.stdout,
-             min_gap_s: float = 0.5, heartbeat_s: float = 5.0, scenario: str = "builtin") -> int:
+             min_gap_s: float = 0.5, heartbeat_s: float = 5.0, scenario: str = DEFAULT_SCENARIO) -> int:
     import zenoh
 
     from monitor.service.config import DaemonConfig, Keys, ZenohSettings

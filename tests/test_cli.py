@@ -11,11 +11,18 @@ from monitor.demo import run_demo
 
 
 def test_demo_prints_live_flags_and_a_summary():
+    # the default: the world simulator's 12 deg tilt platform (33 s flat, then the slope)
     buf = io.StringIO()
     assert run_demo(duration_s=45.0, out=buf) == 0
     text = buf.getvalue()
+    assert "world scenario slope_12deg" in text.splitlines()[0]
     assert "GRIPPING" in text and "SLIPPING" in text
     assert "summary: AWS correctly flagged" in text
+    # the compact built-in drive is still there on request
+    buf = io.StringIO()
+    assert run_demo(duration_s=45.0, out=buf, scenario="builtin") == 0
+    text = buf.getvalue()
+    assert "built-in drive" in text.splitlines()[0] and "GRIPPING" in text and "summary:" in text
 
 
 def test_rover_command_json(capsys):
