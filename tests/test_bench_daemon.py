@@ -22,3 +22,24 @@ def test_bench_daemon_short_run_delivers_every_flag_and_both_baselines(capsys: p
     assert "main" in res["daemon_threads_cpu_percent"]
     assert all(v == 0 for v in res["dropped"].values())
     assert all(v == 0 for v in res["rejected"].values())
+
+
+def test_bench_leg_stream_is_whole_impacts_in_step() -> None:
+    """The bench's wheel-leg load is simulated impacts (the CNN runs per impact), F/T and IMU in step."""
+    import json
+
+    from monitor.bench.daemon import _leg_cycle
+    from monitor.contact.features import StreamingSegmenter
+
+    ft, imu = _leg_cycle()
+    assert len(imu) == 2 * len(ft)             # 400 Hz against 200 Hz: the two loops wrap together
+    seg = StreamingSegmenter()
+    found = 0
+    for i, body in enumerate(ft):
+        d = json.loads(f'{{"stamp_s": {i / 200.0!r}, {body}')
+        seg.push_ft(d["stamp_s"], d["force_n"] + d["torque_nm"])
+        for j in (2 * i, 2 * i + 1):
+            e = json.loads(f'{{"stamp_s": {j / 400.0!r}, {imu[j]}')
+            seg.push_imu(e["stamp_s"], e["gyro_rad_s"] + e["accel_m_s2"])
+        found += len(list(seg.pop()))
+    assert found == 4                          # the four simulated impacts, each closed by its idle tail

@@ -175,6 +175,32 @@ finally:
 """
 
 
+def _leg_cycle(seed: int = 0) -> tuple[list[str], list[str]]:
+    """One gait cycle of wheel-leg messages, to be streamed in a loop: simulated impacts
+    (planar foot, locked wheel, two loads, quartz sand) from the impact simulator, each followed
+    by the sensor's idle reading, F/T at 200 Hz and IMU at 400 Hz on one time base; returns the
+    JSON payloads without their stamps (the generator adds ``stamp_s``), F/T and IMU lists whose
+    lengths are in the ratio of the rates, so that the two streams stay in step when they wrap."""
+    from monitor.sim.impacts import ImpactSpec, simulate_impacts
+
+    specs = [ImpactSpec(mode=m, terrain="quartz_sand", slope_rad=0.0, heading_rad=0.0, speed_m_s=v, load_n=f)
+             for m, v, f in (("planar_foot", 0.1, 30.0), ("locked_wheel", 0.05, 45.0),
+                             ("planar_foot", 0.2, 55.0), ("locked_wheel", 0.15, 35.0))]
+    ft_rows: list[list[float]] = []
+    imu_rows: list[list[float]] = []
+    for imp in simulate_impacts(specs, seed=seed):
+        ft = imp.ft.astype(float).tolist()
+        imu = imp.imu.astype(float).tolist()
+        lead = max(0, round((imp.imu_t0_s - imp.ft_t0_s) * imp.imu_rate_hz))    # IMU rows before its first
+        imu = [imu[0]] * lead + imu
+        n_ft = max(len(ft), math.ceil(len(imu) / 2)) + 100                       # + 0.5 s idle: contact ends
+        ft_rows += ft + [ft[0]] * (n_ft - len(ft))
+        imu_rows += imu + [imu[0]] * (2 * n_ft - len(imu))
+    ft_msgs = [json.dumps({"force_n": r[:3], "torque_nm": r[3:]})[1:] for r in ft_rows]
+    imu_msgs = [json.dumps({"gyro_rad_s": r[:3], "accel_m_s2": r[3:]})[1:] for r in imu_rows]
+    return ft_msgs, imu_msgs
+
+
 def _camera_setup(n: int, tmpdir: Path) -> tuple[list[str], list[bytes]]:
     """Calibration files and 640x480 JPEG frames for ``n`` cameras, from the wheel-camera renderer."""
     import cv2
@@ -210,6 +236,7 @@ def run(args: argparse.Namespace) -> int:
     prefix = "bench"
     daemon_cfg = Path(os.environ.get("TMPDIR", "/tmp")) / f"slipmon-bench-{port}.toml"
     cams, frames = _camera_setup(args.cameras, daemon_cfg.parent) if args.cameras else ([], [])
+    leg_ft, leg_imu = _leg_cycle() if args.legs else ([], [])
     wheel_ids = list(rover.wheel_ids)
     lines = [f'prefix = "{prefix}"', 'rover = "fluffy"', 'soil = "dry_sand"', "[zenoh]",
              f'listen = ["tcp/127.0.0.1:{port}"]', "[limits]", "queue_depth = 65536",
@@ -272,7 +299,7 @@ def run(args: argparse.Namespace) -> int:
             rates = {"wheels": 100.0, "imu": 400.0, "hop": 100.0, "relay": 100.0, "camera": 15.0, "ft": 200.0,
                      "legimu": 400.0}
             nxt = {k: t_start for k in rates}
-            k_w = k_i = k_h = k_r = 0
+            k_w = k_i = k_h = k_r = k_f = k_l = 0
             rss_max = 0.0
             n = len(wheel_ids)
             rates_rad = np.full(n, 1.2)
@@ -316,14 +343,16 @@ def run(args: argparse.Namespace) -> int:
                 elif due == "camera":
                     for p, fr in zip(pc, frames, strict=True):
                         p.put(fr, attachment=json.dumps({"stamp_s": stamp_now}))
-                elif due in ("ft", "legimu"):
+                elif due in ("ft", "legimu") and pf:
+                    # simulated impacts in a loop (one gait cycle, _leg_cycle): the CNN runs per impact
+                    if due == "ft":
+                        body = leg_ft[k_f % len(leg_ft)]
+                        k_f += 1
+                    else:
+                        body = leg_imu[k_l % len(leg_imu)]
+                        k_l += 1
                     for ft, li in pf:
-                        if due == "ft":
-                            ft.put(json.dumps({"stamp_s": stamp_now, "force_n": [0.0, 0.0, 0.5],
-                                               "torque_nm": [0.0, 0.0, 0.0]}))
-                        else:
-                            li.put(json.dumps({"stamp_s": stamp_now, "gyro_rad_s": [0.0, 0.0, 0.0],
-                                               "accel_m_s2": [0.0, 0.0, 9.81]}))
+                        (ft if due == "ft" else li).put(f'{{"stamp_s": {stamp_now!r}, {body}')
                 if k_w % 100 == 0:
                     rss_max = max(rss_max, _proc_stat(daemon.pid)[1])
             elapsed = time.monotonic() - t_start
