@@ -45,7 +45,11 @@ Steps, all vectorised (OpenCV + numpy; no Python loop over pixels or lines):
    is seen (a straight soil line covers a ring on one arc); a sliver of soil on one ring is
    read as a chord of that ring (its two ends, or its end and the other end of its arc on
    the exit side); the rings cut on both sides each predict the entry contact, and their
-   disagreement (an occluder hiding one side) lowers the confidence.
+   disagreement (an occluder hiding one side) lowers the confidence. A ring that fades below
+   the detection threshold before the soil reaches it (defocus on a foreshortened face) is
+   located where its contrast last fell below half its visible level; a soil line that reaches
+   into the outermost ring without hiding any ring is read from that ring's contrast dip (its
+   closest approach), not from the straight-chord "no soil" bound.
 4. Sinkage from the entry angle, a confidence in [0, 1] and a level with a reason.
 """
 
@@ -625,6 +629,7 @@ class VisualSinkageEstimator:
                 degraded |= valid_all & (nv > 0) & (exp_rel * bright < 2.5 * floor)
             vals["ring_modulation_ref"] = rel_ref
         vis = vis_all[:nlow]
+        amp_all = amp
         amp = amp[:nlow]
         # Soil-free reference: where the opposite line (upper half) is in view but shows
         # few rings (motion blur along that axis, glare, a rock), a hidden ring says nothing.
@@ -702,6 +707,34 @@ class VisualSinkageEstimator:
                     vals,
                 ), analysis
             zmax = r * (1.0 - math.cos(min(math.pi / 2, 2.0 * half_ang)))
+            dip = self._outer_ring_dip(amp_all, vis_all, near) if s.method == "rings" else None
+            if dip is not None:
+                # Soil hides no ring but reaches into the outermost one: its contrast, relative to
+                # its inner neighbour's, falls below half of what the soil-free lines show. By the
+                # half-level convention of the transitions the soil line is then inside that
+                # ring's centre, where the straight-chord bound above does not hold (a soil line
+                # that sags below its chord). The dip's deepest line is the soil line's closest
+                # approach to the hub, the foot of the chord; its depth q gives the distance, the
+                # ring's visible width: rho = r_K - w/2 + q w. The chord meets the rim at
+                # foot + acos(rho / R) on the entry side.
+                q, th_dip = dip
+                w_r = self.calib.ring_width_m
+                rho = self.calib.ring_radii_m[-1] - 0.5 * w_r + q * w_r
+                ang = travel_direction * th_dip + math.acos(min(1.0, rho / r))
+                z = r * (1.0 - math.cos(ang))
+                vals["outer_ring_dip_ratio"] = q
+                vals["outer_ring_dip_deg"] = math.degrees(th_dip)
+                conf = 0.3 * min(1.0, frac_pattern / 0.5)
+                return SinkageEstimate(
+                    Level.WARN,
+                    f"no ring hidden, but the outermost ring's contrast falls to {100 * q:.0f} % at "
+                    f"{math.degrees(th_dip):.1f} deg: soil line at its closest approach there, chord to the rim",
+                    z,
+                    ang,
+                    None,
+                    conf,
+                    vals,
+                ), analysis
             z = 0.5 * zmax
             ang = math.acos(1.0 - z / r)
             half_pct = 100.0 * z / r
@@ -953,6 +986,27 @@ class VisualSinkageEstimator:
         pos = wi[jl, cols] + frac * (wi[j_hi, cols] - wi[jl, cols])
         refined = (j_lo >= 0) & (j_hi > j_lo) & (a_vis > 0) & ok_w[j_hi, cols]
         pos = np.where(refined, pos, bb - 0.5)
+        # A ring that keeps more than half its visible level for longer than the window before
+        # the coarse transition was not covered there, only below the detection threshold (faded
+        # by blur or shade, or partly covered): the soil line reaches its centre where the level
+        # last fell below half, further back along the covered interval.
+        far = ~below.any(axis=0) & (a_vis > 0) & good
+        if np.any(far):
+            for j in np.flatnonzero(far).tolist():  # the rings concerned (few)
+                # Last line before the window (index <= b - hw - 1, inside the interval) where the
+                # level is below half, all lines after it known; the crossing lies just after it.
+                a0, b0 = int(a_k[j]), int(bb[j]) - hw
+                if b0 <= a0:
+                    continue
+                hit = np.flatnonzero((sn[a0:b0, j] < half[j]) & m[a0:b0])
+                if hit.size == 0:
+                    continue
+                jb = a0 + int(hit[-1])
+                jb1 = min(jb + 1, nside - 1)
+                if c_m[bb[j]] - c_m[jb1] < bb[j] - jb1:
+                    continue
+                lo_v, hi_v = float(sn[jb, j]), float(sn[jb1, j])
+                pos[j] = jb + min(1.0, max(0.0, (float(half[j]) - lo_v) / max(hi_v - lo_v, 1e-6)))
         th_at = np.interp(pos, np.arange(nside), th)
         trans = np.where(good, th_at, np.nan)
         alo = np.maximum(0, a_k - kr)
@@ -1073,6 +1127,41 @@ class VisualSinkageEstimator:
             points=used,
             flat_fallback=False,
         )
+
+    def _outer_ring_dip(
+        self, amp_all: NDArray[np.float32], vis_all: NDArray[np.bool_], near: NDArray[np.bool_]
+    ) -> tuple[float, float] | None:
+        """Depth and angle of the outermost ring's contrast dip near the bottom, or None.
+
+        The outermost ring's contrast relative to its inner neighbour's on the same line (same
+        light, about the same blur) is normalised by its median over every line where both are
+        seen (the soil-free pattern dominates), smoothed over 2 deg; lines where either is not
+        seen keep the median. Returns ``(q, theta)`` for the lowest value q < 0.5 over the
+        lines ``near`` the bottom (N,), q clipped to [0, 1], and theta (rad) the middle of the
+        run of lines below 0.5 around it; None when the ring keeps at least half its contrast
+        everywhere there, or with too few lines.
+        """
+        k = self.n_rings
+        both = vis_all[:, k - 1] & vis_all[:, k - 2]
+        if np.count_nonzero(both) < 10:
+            return None
+        ratio = amp_all[:, k - 1] / np.maximum(amp_all[:, k - 2], 1e-6)
+        ref = float(np.median(ratio[both]))
+        if ref <= 0:
+            return None
+        low = np.where(both[: self.n_lines], ratio[: self.n_lines], ref) / ref
+        nb = max(1, int(round(math.radians(2.0) / self.calib.settings.angular_step_rad))) + 1
+        sm = np.convolve(low, np.ones(nb) / nb, mode="same")
+        sm = np.where(near, sm, np.inf)
+        i = int(np.argmin(sm))
+        if not sm[i] < 0.5:
+            return None
+        # The foot of the chord: the middle of the run of lines below half around the deepest
+        # one (its ends are where the soil line crosses the ring's centre, like a sliver's).
+        below = sm < 0.5
+        lo = i - int(np.argmin(below[i::-1])) + 1 if not below[: i + 1].all() else 0
+        hi = i + int(np.argmin(below[i:])) - 1 if not below[i:].all() else below.size - 1
+        return float(min(1.0, max(0.0, sm[i]))), float(0.5 * (self.theta_rad[lo] + self.theta_rad[hi]))
 
     def _chord_spread_pct_r(self, en: _Side, ex: _Side, n_use: int = 3) -> float | None:
         """Spread (% R of sinkage) of the entry contacts that the rings covered on both sides give.
