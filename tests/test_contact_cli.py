@@ -94,10 +94,25 @@ def test_train_evaluate_oracle_cli_end_to_end(tmp_path, capsys) -> None:
     rep = json.loads(capsys.readouterr().out)
     assert rep["datasets"]["nm"]["split"] == "test (20 %)"
     assert rep["datasets"]["nm"]["scores"]["all"]["n"] == len(info["nets"]["normal"]["test_index"])
+    # the records cut as a live stream's segmenter delivers them (0.2 s before contact)
+    assert (
+        main(["contact", "evaluate", str(out), str(tmp_path), "--json", "--threads", "1", "--pre-contact-s", "0.2"])
+        == 0
+    )
+    cut = json.loads(capsys.readouterr().out)
+    assert cut["pre_contact_s"] == 0.2 and cut["datasets"]["nm"]["failed"] == {}
     # the best fold's model directory is scored on the same test split
     assert main(["contact", "evaluate", str(out / "fold_best"), str(tmp_path), "--json", "--threads", "1"]) == 0
     assert json.loads(capsys.readouterr().out)["datasets"]["nm"]["split"] == "test (20 %)"
     assert main(["contact", "oracle", str(tmp_path), "--epochs", "50", "--json"]) == 0
     orc = json.loads(capsys.readouterr().out)
-    assert set(orc["inputs"]) == {"control", "control_no_speed", "stats"}
+    assert set(orc["inputs"]) == {"control", "control_no_speed", "stats", "stats_strapdown"}
     assert 0.0 <= orc["inputs"]["control"]["all"]["within"]["H"] <= 1.0
+    assert orc["scored"] == "test (20 %)"
+    sp = orc["strapdown_speed"]["planar_foot"]  # the strapdown's view of V on all 10 rows
+    assert sp["n"] == 10 and sp["norm_sd_mm_s"] < 10.0
+    # scored on a validation fold of the 80 % (the test split untouched); the speed alone
+    assert main(["contact", "oracle", str(tmp_path), "--epochs", "20", "--fold", "1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["scored"] == "validation fold 1 of the 80 %"
+    assert main(["contact", "oracle", str(tmp_path), "--speed-only"]) == 0
+    assert "strapdown V-hat" in capsys.readouterr().out

@@ -128,7 +128,13 @@ def test_streaming_segmenter_matches_batch() -> None:
 
 
 def test_segment_stats_closed_form() -> None:
-    from monitor.contact.features import STATS_COLS, contact_features, force_peak_index, segment_stats
+    from monitor.contact.features import (
+        SEGMENT_STATS_COLS,
+        STATS_COLS,
+        contact_features,
+        force_peak_index,
+        segment_stats,
+    )
 
     n = 100
     sig = np.zeros((n, 12))
@@ -137,7 +143,7 @@ def test_segment_stats_closed_form() -> None:
     sig[:, 9] = np.arange(n) * 0.01  # a ramp
     assert force_peak_index(sig[:, 2]) == 29
     s = segment_stats(sig, 200.0)
-    assert s.shape == (12, STATS_COLS)
+    assert s.shape == (12, SEGMENT_STATS_COLS)
     dt = 1 / 200
     assert_allclose(s[0, :5], [2.0, 2.0, 2.0 * 29 * dt, 2.0 * 71 * dt, 2.0], rtol=1e-6)
     assert_allclose(s[0, 5], 0.0, atol=1e-7)
@@ -148,9 +154,16 @@ def test_segment_stats_closed_form() -> None:
     assert_allclose(s[9, 7], np.sum(t * sig[:, 9]) * dt, rtol=1e-5)  # first time moment
     assert_allclose(s[0, 7], 2.0 * np.sum(t) * dt, rtol=1e-5)
     # the detail coefficients of a constant are ~0 away from the edges; the statistics carry it
-    x = contact_features(sig, 320)
-    assert x.shape == (12, feature_length(320) + STATS_COLS)
+    x = contact_features(sig, 320, n_stats_cols=SEGMENT_STATS_COLS)  # the layout before the strapdown block
+    assert x.shape == (12, feature_length(320) + SEGMENT_STATS_COLS)
     assert_allclose(x[:, : feature_length(320)], dwt_features(sig, 320))
+    with pytest.raises(SegmentError, match="before contact"):  # the strapdown block needs the pre-contact IMU
+        contact_features(sig, 320)
+    x10 = contact_features(sig, 320, imu_pre=np.tile([0.0, 0, 0, 0, 0, 9.81], (40, 1)))
+    assert x10.shape == (12, feature_length(320) + STATS_COLS)
+    assert_allclose(x10[:, : x.shape[1]], x)
+    with pytest.raises(ValueError, match="n_stats_cols"):
+        contact_features(sig, 320, n_stats_cols=9)
     assert_allclose(contact_features(sig, 320, stats=False), dwt_features(sig, 320))
     with pytest.raises(SegmentError, match="NaN"):
         segment_stats(np.full((10, 12), np.nan))
@@ -170,5 +183,5 @@ def test_segment_stats_use_the_full_rate_segment() -> None:
     s = segment_stats(sig)
     assert_allclose(s[4, 0:2].mean(), 0.5, atol=0.02)
     assert_allclose(s[:3, 6].tolist()[0], np.log(n / 200.0), rtol=1e-6)
-    x = contact_features(sig, 320)
+    x = contact_features(sig, 320, imu_pre=np.tile([0.0, 0, 0, 0, 0, 9.81], (40, 1)))
     assert np.all(np.isfinite(x))

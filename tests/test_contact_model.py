@@ -253,9 +253,8 @@ def test_shipped_estimator_and_bad_input() -> None:
         ContactEstimate(1.0, 1.0, 1.0, Level.ERROR, "x")
     assert not math.isnan(float(est.predict(imp.ft, imp.imu).D2_m or 0.0))
     # the frozen TorchScript path that serves predictions computes what the eager network does
-    from monitor.contact.features import segment_impact
-
-    x0 = est.features(segment_impact(imp.ft, imp.imu)[0])
+    x0, seg = est.impact_features(imp.ft, imp.imu)
+    assert seg == est.predict(imp.ft, imp.imu).segment
     assert x0.shape == (12, est.n_features)
     x = np.repeat(x0[None], 5, axis=0)
     nd = est.n_features - est.n_stats_cols  # random detail coefficients, the impact's own statistics

@@ -52,7 +52,6 @@ def run(args: argparse.Namespace) -> int:
 
     from monitor.contact.checkpoint import load_checkpoint
     from monitor.contact.estimator import ContactEstimator, shipped_model_dir
-    from monitor.contact.features import segment_impact
     from monitor.sim.impacts import ImpactSpec, load_dataset, simulate_impacts
 
     torch.set_num_threads(1)
@@ -82,8 +81,9 @@ def run(args: argparse.Namespace) -> int:
             return est.predict(ft, imu)
 
         def feats(ft: Any = ft, imu: Any = imu) -> object:
-            sig, _ = segment_impact(ft, imu)
-            return est.features(sig)
+            # segmentation, the pre-contact IMU rows (strapdown), DWT and statistics: all of it
+            x, _ = est.impact_features(ft, imu)
+            return x
 
         x = feats()
         xb = np.asarray(x)[None]
@@ -140,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
         ds = load_dataset(Path(args.data) / "nm.npz")
         t = time.perf_counter()
         n_stats = est.n_stats_cols
-        fs = build_features(ds, est.max_segment, stats=n_stats > 0)
+        fs = build_features(ds, est.max_segment, stats=n_stats > 0, n_stats_cols=n_stats or 8)
         feat_s = time.perf_counter() - t
         n_tr = int(0.8 * 0.8 * fs.x.shape[0])  # one CV fold's training rows
         x = torch.from_numpy(fs.x[:n_tr] / est.model.input_scale.numpy()[None, :, None]).float()

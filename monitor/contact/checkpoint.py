@@ -57,11 +57,13 @@ def tensor_digest(tensors: Mapping[str, torch.Tensor]) -> str:
 
 def _build(kind: str, meta: Mapping[str, Any]) -> torch.nn.Module:
     if kind == "two_branch_cnn":
-        from monitor.contact.features import STATS_COLS
+        from monitor.contact.features import SEGMENT_STATS_COLS, STATS_COLS
 
         n_stats = int(meta.get("n_stats_cols", 0))
-        if n_stats not in (0, STATS_COLS):
-            raise CheckpointError(f"n_stats_cols must be 0 or {STATS_COLS} (the feature layout), got {n_stats}")
+        if n_stats not in (0, SEGMENT_STATS_COLS, STATS_COLS):
+            raise CheckpointError(
+                f"n_stats_cols must be 0, {SEGMENT_STATS_COLS} or {STATS_COLS} (the feature layouts), got {n_stats}"
+            )
         return TwoBranchCNN(
             int(meta["n_features"]),
             hidden=int(meta["hidden"]),

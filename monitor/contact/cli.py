@@ -73,6 +73,7 @@ def train_models(
     augment: bool = True,
     wheel_leg: str | None = None,
     stats: bool = True,
+    strapdown: bool = True,
     lr: float = 2e-3,
     schedule: str = "cosine",
     branch_dropout: float = 0.8,
@@ -90,7 +91,7 @@ def train_models(
 
     from monitor.contact.checkpoint import save_checkpoint
     from monitor.contact.config import load_wheel_leg
-    from monitor.contact.features import STATS_COLS, feature_length
+    from monitor.contact.features import SEGMENT_STATS_COLS, STATS_COLS, feature_length
     from monitor.contact.training import (
         build_features,
         plan_cnn,
@@ -106,7 +107,7 @@ def train_models(
 
     torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
-    n_stats = STATS_COLS if stats else 0
+    n_stats = (STATS_COLS if strapdown else SEGMENT_STATS_COLS) if stats else 0
     summary: dict[str, Any] = {
         "seed": seed,
         "threads": threads,
@@ -119,7 +120,7 @@ def train_models(
         "patience": patience,
         "max_segment": max_segment,
         "n_features": feature_length(max_segment),
-        "n_stats_cols": STATS_COLS if stats else 0,
+        "n_stats_cols": n_stats,
         "lr": lr,
         "schedule": schedule,
         "branch_dropout": branch_dropout,
@@ -136,7 +137,7 @@ def train_models(
         if limit is not None:
             rng = np.random.default_rng(seed)
             ds = ds.subset(np.sort(rng.permutation(len(ds))[:limit]))
-        fs = build_features(ds, max_segment, progress=progress, stats=stats)
+        fs = build_features(ds, max_segment, progress=progress, stats=stats, n_stats_cols=n_stats or STATS_COLS)
         t_feat = time.perf_counter() - t0
         modes = ds.mode[fs.index]
         tr, te = split_indices(list(modes), 0.2, seed)
@@ -284,20 +285,24 @@ def train_models(
     return summary
 
 
-def _predict_dataset(model_dir: Path, net: str, ds: Any, rows: Any) -> tuple[Any, Any, dict[int, str]]:
+def _predict_dataset(
+    model_dir: Path, net: str, ds: Any, rows: Any, pre_contact_s: float | None = None
+) -> tuple[Any, Any, dict[int, str]]:
     import numpy as np
 
     from monitor.contact.estimator import ContactEstimator
-    from monitor.contact.features import SegmentError, segment_impact
+    from monitor.contact.features import SegmentError, find_segment, segment_impact_pre
 
     est = ContactEstimator(model_dir, net=net)
     xs, ok, failed = [], [], {}
     for i in rows:
         try:
-            sig, _ = segment_impact(
-                ds.ft_of(int(i)), ds.imu_of(int(i)), ft_rate_hz=ds.ft_rate_hz, imu_rate_hz=ds.imu_rate_hz
-            )
-            x = est.features(sig)
+            ft, imu = ds.ft_of(int(i)), ds.imu_of(int(i))
+            if pre_contact_s is not None:  # the record as a live stream's segmenter cuts it
+                cut = max(0, find_segment(ft[:, 2]).start - int(round(pre_contact_s * ds.ft_rate_hz)))
+                ft, imu = ft[cut:], imu[int(round(cut * ds.imu_rate_hz / ds.ft_rate_hz)) :]
+            sig, pre, _ = segment_impact_pre(ft, imu, ft_rate_hz=ds.ft_rate_hz, imu_rate_hz=ds.imu_rate_hz)
+            x = est.features(sig, pre)
         except SegmentError as e:
             failed[int(i)] = str(e)
             continue
@@ -307,8 +312,14 @@ def _predict_dataset(model_dir: Path, net: str, ds: Any, rows: Any) -> tuple[Any
     return np.array(ok, dtype=np.int64), pred, failed
 
 
-def evaluate_models(model_dir: Path, data: Path) -> dict[str, Any]:
-    """Tables III, IV, V equivalents for the datasets found under ``data``."""
+def evaluate_models(model_dir: Path, data: Path, pre_contact_s: float | None = None) -> dict[str, Any]:
+    """Tables III, IV, V equivalents for the datasets found under ``data``.
+
+    ``pre_contact_s``: cut each record to start this long before the detected contact (as
+    :class:`~monitor.contact.features.StreamingSegmenter` delivers impacts, 0.2 s) instead of
+    scoring the simulator's whole record (which starts with the carriage's start-up, inside the
+    tare's window).
+    """
     import numpy as np
     import torch
 
@@ -325,7 +336,12 @@ def evaluate_models(model_dir: Path, data: Path) -> dict[str, Any]:
 
     info_path = model_dir / "training.json"
     info = json.loads(info_path.read_text()) if info_path.is_file() else {"nets": {}}
-    report: dict[str, Any] = {"model": str(model_dir), "data": str(data), "datasets": {}}
+    report: dict[str, Any] = {
+        "model": str(model_dir),
+        "data": str(data),
+        "pre_contact_s": pre_contact_s,
+        "datasets": {},
+    }
     jobs = [("nm", "normal", "nm.npz"), ("em", "millet", "em.npz"), ("mixture", "normal", "mixture.npz")]
     for key, net, fname in jobs:
         path = _data_file(data, fname) if data.is_dir() else (data if data.name == fname else None)
@@ -339,7 +355,7 @@ def evaluate_models(model_dir: Path, data: Path) -> dict[str, Any]:
         if key in ("nm", "em") and same_data and entry.get("limit") is None:
             rows = np.array(entry["test_index"], dtype=np.int64)
             split = "test (20 %)"
-        ok, pred, failed = _predict_dataset(model_dir, net, ds, rows)
+        ok, pred, failed = _predict_dataset(model_dir, net, ds, rows, pre_contact_s)
         true = ds.targets_m()[ok]
         res: dict[str, Any] = {
             "net": net,
@@ -474,6 +490,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         weight_decay=args.weight_decay,
         augment=not args.no_augment,
         stats=not args.no_stats,
+        strapdown=not args.no_strapdown,
         lr=args.lr,
         schedule=args.schedule,
         branch_dropout=args.branch_dropout,
@@ -492,7 +509,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    rep = evaluate_models(Path(args.model), Path(args.data))
+    rep = evaluate_models(Path(args.model), Path(args.data), args.pre_contact_s)
     if args.json:
         print(json.dumps(rep, indent=1))
     else:
@@ -537,12 +554,20 @@ def _cmd_oracle(args: argparse.Namespace) -> int:
     path = _data_file(Path(args.data), "nm.npz")
     if not path.is_file():
         raise OSError(f"{path}: dataset not found")
-    rep = run_oracle(load_dataset(path), seed=args.seed, epochs=args.epochs)
+    rep = run_oracle(load_dataset(path), seed=args.seed, epochs=args.epochs, fit=not args.speed_only, fold=args.fold)
     rep["data"] = str(path)
     if args.json:
         print(json.dumps(rep, indent=1))
         return 0
-    print(f"== {path}: {rep['impacts']} impacts, test split {rep['test_rows']} (MLP fitted on the 80 %)")
+    fitted = f"(MLP scored on the {rep['scored']})" if rep["inputs"] else "(strapdown speed only, all rows)"
+    print(f"== {path}: {rep['impacts']} impacts, {rep['test_rows']} scored rows {fitted}")
+    for mode, v in rep["strapdown_speed"].items():
+        print(
+            f"strapdown V-hat   {mode:14s} n={int(v['n']):4d}  sqrt(|v_r|^2-v_d^2) - V: "
+            f"{v['norm_mean_mm_s']:+.2f} +- {v['norm_sd_mm_s']:.2f} mm/s, linear fit sd {v['linear_fit_sd_mm_s']:.2f} "
+            f"mm/s, -v_r,x sd {v['neg_vr_x_sd_mm_s']:.2f} mm/s; s1,x - travel1 {v['s1_x_minus_travel1_mean_mm']:+.2f} "
+            f"+- {v['s1_x_minus_travel1_sd_mm']:.2f} mm"
+        )
     for which, sc in rep["inputs"].items():
         for mode, s in sc.items():
             w, d = s["within"], s["dist_m"]
@@ -599,6 +624,11 @@ def register(sub: Any) -> None:
         action="store_true",
         help="the paper's input only: no segment-statistics columns and sub-pipeline (default: with them)",
     )
+    t.add_argument(
+        "--no-strapdown",
+        action="store_true",
+        help="segment statistics without the strapdown velocity block (the layout before it; default: with it)",
+    )
     t.add_argument("--wheel-leg", default=None, help="wheel-leg TOML whose sensor noise the augmentation uses")
     t.add_argument("--limit", type=int, default=None, help="train on a random subset of this many impacts")
     t.add_argument("--max-segment", type=int, default=320, help="longest segment before block averaging [samples]")
@@ -616,6 +646,12 @@ def register(sub: Any) -> None:
     e.add_argument("data", help="dataset directory or one of its .npz files")
     e.add_argument("--json", action="store_true")
     e.add_argument("--threads", type=int, default=2)
+    e.add_argument(
+        "--pre-contact-s",
+        type=float,
+        default=None,
+        help="score each record cut to start this long before contact, as a live stream delivers it (e.g. 0.2)",
+    )
     e.set_defaults(func=_cmd_evaluate)
 
     pr = cs.add_parser("predict", help="contact parameters of one impact")
@@ -631,6 +667,17 @@ def register(sub: Any) -> None:
     o.add_argument("--epochs", type=int, default=1500)
     o.add_argument("--threads", type=int, default=1)
     o.add_argument("--json", action="store_true")
+    o.add_argument(
+        "--fold",
+        type=int,
+        default=None,
+        help="score on this cross-validation fold's validation rows (0-4) instead of the test split",
+    )
+    o.add_argument(
+        "--speed-only",
+        action="store_true",
+        help="only the strapdown's view of the forward speed V (no MLP fits): residuals per mode, all rows",
+    )
     o.set_defaults(func=_cmd_oracle)
 
     def _no_sub(args: argparse.Namespace) -> int:

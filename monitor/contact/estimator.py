@@ -19,7 +19,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 
 from monitor.contact.checkpoint import LoadedModel, load_checkpoint
-from monitor.contact.features import SegmentError, contact_features, segment_impact
+from monitor.contact.features import STATS_COLS, SegmentError, contact_features, segment_impact_pre
 from monitor.status import Level
 
 __all__ = ["ContactEstimate", "ContactEstimator", "shipped_model_dir", "NETS"]
@@ -116,9 +116,31 @@ class ContactEstimator:
         self.n_features = int(self.model.meta["n_features"]) + self.n_stats_cols
         self._fast = _frozen(self.model.net, self.n_features)
 
-    def features(self, signals: NDArray[np.float64]) -> NDArray[np.float32]:
-        """The network's input matrix (12, n_features) of one segment (L, 12); raises SegmentError."""
-        return contact_features(signals, self.max_segment, stats=self.n_stats_cols > 0, ft_rate_hz=self.ft_rate_hz)
+    def features(self, signals: NDArray[np.float64], imu_pre: NDArray[np.float64] | None = None) -> NDArray[np.float32]:
+        """The network's input matrix (12, n_features) of one segment (L, 12); raises SegmentError.
+
+        ``imu_pre``: the aligned IMU rows before the segment (from
+        :func:`~monitor.contact.features.segment_impact_pre`); needed by a checkpoint whose
+        statistics include the strapdown block (``n_stats_cols`` = ``STATS_COLS``).
+        """
+        return contact_features(
+            signals,
+            self.max_segment,
+            stats=self.n_stats_cols > 0,
+            ft_rate_hz=self.ft_rate_hz,
+            imu_pre=imu_pre,
+            n_stats_cols=self.n_stats_cols or STATS_COLS,
+        )
+
+    def impact_features(
+        self, ft: ArrayLike, imu: ArrayLike, ft_t_s: ArrayLike | None = None, imu_t_s: ArrayLike | None = None
+    ) -> tuple[NDArray[np.float32], tuple[int, int]]:
+        """Segmentation + the network's input (12, n_features) of one raw impact, and its segment
+        [start, end) in F/T samples; raises SegmentError (bad input: ValueError)."""
+        sig, pre, seg = segment_impact_pre(
+            ft, imu, ft_t_s, imu_t_s, ft_rate_hz=self.ft_rate_hz, imu_rate_hz=self.imu_rate_hz
+        )
+        return self.features(sig, pre), (seg.start, seg.end)
 
     def predict_features(self, x: NDArray[np.float32]) -> NDArray[np.float64]:
         """(B, 12, N) feature matrices -> (B, 3) predictions (H, D1, D2) [m]."""
@@ -145,11 +167,10 @@ class ContactEstimator:
         if i.ndim != 2 or i.shape[1] != 6:
             raise ValueError(f"imu: expected shape (m, 6) [wx wy wz ax ay az], got {i.shape}")
         try:
-            sig, seg = segment_impact(f, i, ft_t_s, imu_t_s, ft_rate_hz=self.ft_rate_hz, imu_rate_hz=self.imu_rate_hz)
-            x = self.features(sig)
+            x, seg = self.impact_features(f, i, ft_t_s, imu_t_s)
         except SegmentError as e:
             return ContactEstimate.error(str(e))
         y = self.predict_features(x[None])[0]
         if not np.all(np.isfinite(y)):
             return ContactEstimate.error("network output is not finite")
-        return ContactEstimate(float(y[0]), float(y[1]), float(y[2]), Level.OK, "", (seg.start, seg.end))
+        return ContactEstimate(float(y[0]), float(y[1]), float(y[2]), Level.OK, "", seg)

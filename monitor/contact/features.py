@@ -16,11 +16,15 @@ fit; foot impacts (~1 s) are never decimated. This bounds N (see docs/contact.md
 
 Extension (documented in docs/contact.md): the detail coefficients remove the steady levels of
 force, torque and rates, and block averaging squeezes the long wheel segments, so the matrix
-can carry ``STATS_COLS`` extra columns of segment-level statistics computed on the full-rate
-segment (:func:`segment_stats`): per channel, the means and time integrals over the two
-phases split at the detected force maximum (state 1 -> 2, state 2 -> 3), the value at that
-maximum, the standard deviation and the first time moment; plus the segment's log duration
-and the two phase durations. :func:`contact_features` returns ``[details (N) | statistics (STATS_COLS)]``.
+can carry ``STATS_COLS`` extra columns: ``SEGMENT_STATS_COLS`` of segment-level statistics
+computed on the full-rate segment (:func:`segment_stats`): per channel, the means and time
+integrals over the two phases split at the detected force maximum (state 1 -> 2, state 2 -> 3),
+the value at that maximum, the standard deviation and the first time moment; plus the segment's
+log duration and the two phase durations; then ``STRAPDOWN_COLS`` of a strapdown velocity
+estimate from the IMU (:func:`strapdown_stats`, 2026-12-12): gyro-integrated attitude, gravity
+referenced on the pre-contact samples, the velocity change through the entry (the carriage's
+forward speed V that the foot loses) and the foot's travel to state 2.
+:func:`contact_features` returns ``[details (N) | statistics (STATS_COLS)]``.
 """
 
 from __future__ import annotations
@@ -43,17 +47,26 @@ __all__ = [
     "LEVELS",
     "DEFAULT_MAX_SEGMENT",
     "STATS_COLS",
+    "SEGMENT_STATS_COLS",
+    "STRAPDOWN_COLS",
+    "STRAPDOWN_PRE_SAMPLES",
+    "STRAPDOWN_GUARD_SAMPLES",
+    "STRAPDOWN_REST_S",
+    "STRAPDOWN_HORIZON_S",
     "SegmentError",
     "Segment",
     "RawImpact",
     "align_imu",
     "find_segment",
     "segment_impact",
+    "segment_impact_pre",
     "feature_length",
     "dwt_features",
     "impact_features",
     "force_peak_index",
     "segment_stats",
+    "strapdown_velocity",
+    "strapdown_stats",
     "contact_features",
     "StreamingSegmenter",
 ]
@@ -64,7 +77,13 @@ CHANNELS: tuple[str, ...] = FT_CHANNELS + IMU_CHANNELS
 WAVELET = "db4"
 LEVELS = 5
 DEFAULT_MAX_SEGMENT = 320
-STATS_COLS = 8  # segment-level statistics appended to each row (see segment_stats)
+SEGMENT_STATS_COLS = 8  # segment-level statistics of the 12 channels (see segment_stats)
+STRAPDOWN_COLS = 2  # the strapdown velocity block (see strapdown_stats)
+STATS_COLS = SEGMENT_STATS_COLS + STRAPDOWN_COLS  # statistics columns appended to each row
+STRAPDOWN_PRE_SAMPLES = 30  # constant-velocity reference window before contact (150 ms at 200 Hz)
+STRAPDOWN_GUARD_SAMPLES = 4  # samples before the detected start that are integrated, not reference (20 ms)
+STRAPDOWN_REST_S = (0.1, 0.3)  # the rest (stance) window after the force peak [s]
+STRAPDOWN_HORIZON_S = 1.2  # the strapdown quantities end at most this long after the force peak [s]
 MIN_SEGMENT = 16  # fewer contact samples than this (80 ms at 200 Hz) is not an impact
 _BASELINE_SAMPLES = 20  # pre-contact samples used for the tare (100 ms at 200 Hz)
 
@@ -159,6 +178,36 @@ def find_segment(fz_n: ArrayLike, *, min_threshold_n: float = 2.0, noise_factor:
     return Segment(start=start, end=end, threshold_n=thr, tare=(tare,))
 
 
+def segment_impact_pre(
+    ft: ArrayLike,
+    imu: ArrayLike,
+    ft_t_s: ArrayLike | None = None,
+    imu_t_s: ArrayLike | None = None,
+    *,
+    ft_rate_hz: float = 200.0,
+    imu_rate_hz: float = 400.0,
+    pre_samples: int = STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], Segment]:
+    """:func:`segment_impact`, plus the aligned IMU rows (<= ``pre_samples``, 6) just before the
+    segment (at the F/T stamps; fewer where the record starts later), for :func:`strapdown_stats`."""
+    f = _check(ft, "ft", 6)
+    i = _check(imu, "imu", 6)
+    if not np.all(np.isfinite(f)) or not np.all(np.isfinite(i)):
+        raise SegmentError("NaN or inf in the samples")
+    ft_t = np.arange(f.shape[0]) / ft_rate_hz if ft_t_s is None else np.asarray(ft_t_s, dtype=float)
+    imu_t = np.arange(i.shape[0]) / imu_rate_hz if imu_t_s is None else np.asarray(imu_t_s, dtype=float)
+    if ft_t.shape != (f.shape[0],):
+        raise ValueError(f"ft_t_s: expected shape ({f.shape[0]},), got {ft_t.shape}")
+    if pre_samples < 0:
+        raise ValueError(f"pre_samples must be >= 0, got {pre_samples}")
+    seg = find_segment(f[:, 2])
+    tare = np.median(f[:_BASELINE_SAMPLES], axis=0)
+    aligned = align_imu(ft_t, imu_t, i)
+    sig = np.concatenate([f - tare[None, :], aligned], axis=1)[seg.start : seg.end]
+    pre = aligned[max(0, seg.start - pre_samples) : seg.start]
+    return sig, pre, Segment(seg.start, seg.end, seg.threshold_n, tuple(float(x) for x in tare))
+
+
 def segment_impact(
     ft: ArrayLike,
     imu: ArrayLike,
@@ -173,19 +222,8 @@ def segment_impact(
     Missing stamps are taken as ``k / rate`` from 0 for both sensors. F/T channels are
     tared with the median of their first samples.
     """
-    f = _check(ft, "ft", 6)
-    i = _check(imu, "imu", 6)
-    if not np.all(np.isfinite(f)) or not np.all(np.isfinite(i)):
-        raise SegmentError("NaN or inf in the samples")
-    ft_t = np.arange(f.shape[0]) / ft_rate_hz if ft_t_s is None else np.asarray(ft_t_s, dtype=float)
-    imu_t = np.arange(i.shape[0]) / imu_rate_hz if imu_t_s is None else np.asarray(imu_t_s, dtype=float)
-    if ft_t.shape != (f.shape[0],):
-        raise ValueError(f"ft_t_s: expected shape ({f.shape[0]},), got {ft_t.shape}")
-    seg = find_segment(f[:, 2])
-    tare = np.median(f[:_BASELINE_SAMPLES], axis=0)
-    aligned = align_imu(ft_t, imu_t, i)
-    sig = np.concatenate([f - tare[None, :], aligned], axis=1)[seg.start : seg.end]
-    return sig, Segment(seg.start, seg.end, seg.threshold_n, tuple(float(x) for x in tare))
+    sig, _, seg = segment_impact_pre(ft, imu, ft_t_s, imu_t_s, ft_rate_hz=ft_rate_hz, imu_rate_hz=imu_rate_hz)
+    return sig, seg
 
 
 def _detail_length(n: int) -> int:
@@ -249,7 +287,7 @@ def force_peak_index(fz_n: ArrayLike, halfwidth: int = 2) -> int:
 
 
 def segment_stats(signals: ArrayLike, ft_rate_hz: float = 200.0) -> NDArray[np.float32]:
-    """Segment-level statistics of one contact segment, shape (12, STATS_COLS).
+    """Segment-level statistics of one contact segment, shape (12, SEGMENT_STATS_COLS).
 
     ``signals`` (L, 12): the tared F/T and aligned IMU channels of the segment at the F/T rate.
     With p = :func:`force_peak_index` of the z force (the detected state 2, at least 1), the
@@ -274,7 +312,7 @@ def segment_stats(signals: ArrayLike, ft_rate_hz: float = 200.0) -> NDArray[np.f
     n = x.shape[0]
     p = min(max(force_peak_index(x[:, 2]), 1), n - 1)
     a, b = x[:p], x[p:]
-    out = np.zeros((12, STATS_COLS), np.float32)
+    out = np.zeros((12, SEGMENT_STATS_COLS), np.float32)
     out[:, 0] = a.mean(axis=0)
     out[:, 1] = b.mean(axis=0)
     out[:, 2] = a.sum(axis=0) * dt
@@ -292,15 +330,34 @@ def contact_features(
     *,
     stats: bool = True,
     ft_rate_hz: float = 200.0,
+    imu_pre: ArrayLike | None = None,
+    n_stats_cols: int = STATS_COLS,
 ) -> NDArray[np.float32]:
-    """The network's input for one segment: (12, N) DWT details, then (12, STATS_COLS) statistics.
+    """The network's input for one segment: (12, N) DWT details, then (12, n_stats_cols) statistics.
 
-    ``stats=False`` gives the paper's matrix alone (:func:`dwt_features`).
+    ``stats=False`` gives the paper's matrix alone (:func:`dwt_features`). ``n_stats_cols``:
+    ``STATS_COLS`` (the segment statistics, then the strapdown block; needs ``imu_pre``, the
+    aligned IMU rows before the segment from :func:`segment_impact_pre`) or
+    ``SEGMENT_STATS_COLS`` (the statistics without the strapdown, the layout of checkpoints
+    trained before it).
     """
     det = dwt_features(signals, max_segment)
     if not stats:
         return det
-    return np.concatenate([det, segment_stats(signals, ft_rate_hz)], axis=1)
+    if n_stats_cols not in (SEGMENT_STATS_COLS, STATS_COLS):
+        raise ValueError(f"n_stats_cols must be {SEGMENT_STATS_COLS} or {STATS_COLS}, got {n_stats_cols}")
+    st = segment_stats(signals, ft_rate_hz)
+    if n_stats_cols == SEGMENT_STATS_COLS:
+        return np.concatenate([det, st], axis=1)
+    if imu_pre is None:
+        raise SegmentError("the strapdown statistics need the IMU samples before contact (imu_pre)")
+    x = np.asarray(signals, dtype=float)
+    peak = min(max(force_peak_index(x[:, 2]), 1), x.shape[0] - 1)
+    sd = strapdown_stats(imu_pre, x[:, 6:], peak, ft_rate_hz)
+    out = np.concatenate([det, st, sd], axis=1)
+    if out.shape[1] != det.shape[1] + STATS_COLS:  # pragma: no cover - the layout's own consistency
+        raise RuntimeError(f"feature layout: {out.shape[1]} columns, expected {det.shape[1] + STATS_COLS}")
+    return out
 
 
 def impact_features(
@@ -313,11 +370,193 @@ def impact_features(
     ft_rate_hz: float = 200.0,
     imu_rate_hz: float = 400.0,
     stats: bool = False,
+    n_stats_cols: int = STATS_COLS,
 ) -> tuple[NDArray[np.float32], Segment]:
     """Segmentation + features for one raw impact: the (12, N) matrix (``stats``: (12, N +
-    STATS_COLS), see :func:`contact_features`) and the segment."""
-    sig, seg = segment_impact(ft, imu, ft_t_s, imu_t_s, ft_rate_hz=ft_rate_hz, imu_rate_hz=imu_rate_hz)
-    return contact_features(sig, max_segment, stats=stats, ft_rate_hz=ft_rate_hz), seg
+    n_stats_cols), see :func:`contact_features`) and the segment."""
+    sig, pre, seg = segment_impact_pre(ft, imu, ft_t_s, imu_t_s, ft_rate_hz=ft_rate_hz, imu_rate_hz=imu_rate_hz)
+    x = contact_features(sig, max_segment, stats=stats, ft_rate_hz=ft_rate_hz, imu_pre=pre, n_stats_cols=n_stats_cols)
+    return x, seg
+
+
+# ----------------------------------------------------------------------------- strapdown velocity
+
+
+# Quaternions w + x i + y j + z k are held as two complex arrays (Cayley-Dickson):
+# A = w + x i, B = y + z i, q = A + B j; then (A1 + B1 j)(A2 + B2 j) = (A1 A2 - B1 conj(B2))
+# + (A1 B2 + B1 conj(A2)) j: four complex products per Hamilton product, vectorised.
+
+
+def _qmul(
+    a1: NDArray[np.complex128], b1: NDArray[np.complex128], a2: NDArray[np.complex128], b2: NDArray[np.complex128]
+) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]:
+    """Hamilton products (a1 + b1 j)(a2 + b2 j) of quaternions in the complex-pair form."""
+    return a1 * a2 - b1 * np.conj(b2), a1 * b2 + b1 * np.conj(a2)
+
+
+def _rotvec_quat(theta: NDArray[np.float64]) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]:
+    """Unit quaternions (complex-pair form, each (n,)) of rotation vectors ``theta`` (3, n) [rad]."""
+    ang = np.sqrt(np.sum(theta * theta, axis=0))
+    half = 0.5 * ang
+    # sin(|theta|/2)/|theta|, with its series near 0
+    k = np.where(ang > 1e-6, np.sin(half) / np.where(ang > 1e-6, ang, 1.0), 0.5 - ang * ang / 48.0)
+    return np.cos(half) + 1j * (theta[0] * k), theta[1] * k + 1j * (theta[2] * k)
+
+
+def _rotate(a: NDArray[np.complex128], b: NDArray[np.complex128], v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Vectors ``v`` (3, n) rotated by unit quaternions (a, b): q v q*, shape (3, n)."""
+    ta, tb = _qmul(a, b, 1j * v[0], v[1] + 1j * v[2])  # t = q v
+    ra, rb = _qmul(ta, tb, np.conj(a), -b)  # t q*, q* = conj(a) - b j; ra is imaginary (x), rb = y + z i
+    out: NDArray[np.float64] = np.stack((ra.imag, rb.real, rb.imag))
+    return out
+
+
+def strapdown_velocity(
+    imu_pre: ArrayLike, imu_seg: ArrayLike, dt_s: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Strapdown velocity change of the IMU over ``imu_seg``, in the sensor frame of the reference window.
+
+    Parameters
+    ----------
+    imu_pre : (P, 6) array
+        The reference window [wx, wy, wz rad/s, ax, ay, az m/s^2]: samples taken while the
+        sensor moves at constant velocity (the foot carried by the carriage before contact), so
+        that its specific force there is gravity plus the accelerometer's bias only. P >= 2.
+    imu_seg : (M, 6) array
+        The samples that follow it (same layout, same interval ``dt_s``).
+    dt_s : float
+        Sample interval [s]. Each sample is taken as the mean over the interval that ends at
+        it (the block-mean output of the IMU and of :func:`align_imu`).
+
+    Returns
+    -------
+    dv : (M, 3) array
+        Velocity change [m/s] from the end of the reference window to the end of each sample
+        of ``imu_seg``, in the sensor frame at the start of the reference window.
+    f_ref : (3,) array
+        The reference specific force [m/s^2] in that frame: minus gravity plus bias (|f_ref| ~ g).
+
+    Notes
+    -----
+    The attitude is integrated from the gyro with a proper rotation update: each interval's
+    rotation is the exponential of its mean rate times ``dt_s`` (exact for a rate constant over
+    the interval), composed in order by an associative prefix product of quaternions (a
+    vectorised log-depth scan, no Python loop over samples). The accelerometer sample of an
+    interval is rotated with the attitude at the middle of that interval. The reference force is
+    the mean of the rotated reference window; the acceleration is the rotated specific force
+    minus it, integrated by the rectangle rule (exact for block-mean samples).
+    A constant accelerometer bias is removed with gravity as long as the sensor does not rotate
+    much (feet); a rotating sensor (the driving wheel) turns the bias in the reference frame,
+    which averages it out over whole revolutions.
+    """
+    pre = np.asarray(imu_pre, dtype=float)
+    seg = np.asarray(imu_seg, dtype=float)
+    if pre.ndim != 2 or pre.shape[1] != 6:
+        raise ValueError(f"imu_pre: expected shape (P, 6), got {pre.shape}")
+    if seg.ndim != 2 or seg.shape[1] != 6:
+        raise ValueError(f"imu_seg: expected shape (M, 6), got {seg.shape}")
+    if pre.shape[0] < 2:
+        raise SegmentError(f"too few pre-contact IMU samples for the strapdown: {pre.shape[0]} (need >= 2)")
+    if seg.shape[0] < 1:
+        raise SegmentError("no IMU samples to integrate")
+    if not (np.all(np.isfinite(pre)) and np.all(np.isfinite(seg))):
+        raise SegmentError("NaN or inf in the IMU samples")
+    if not (math.isfinite(dt_s) and dt_s > 0.0):
+        raise ValueError(f"dt_s must be > 0, got {dt_s}")
+    x = np.concatenate([pre, seg], axis=0).T  # (6, n)
+    n = x.shape[1]
+    ha, hb = _rotvec_quat(x[:3] * (0.5 * dt_s))  # half of each sample interval's rotation
+    qa, qb = _qmul(ha, hb, ha, hb)  # the whole interval's: exp(w dt) = exp(w dt / 2)^2
+    s = 1
+    while s < n:  # inclusive prefix product q_0 q_1 ... q_k (Hillis-Steele scan; associative)
+        qa[s:], qb[s:] = _qmul(qa[:-s], qb[:-s], qa[s:], qb[s:])
+        s *= 2
+    # attitude at the middle of each interval: the end of the previous one, then half of this one
+    pa = np.concatenate([np.ones(1, complex), qa[:-1]])
+    pb = np.concatenate([np.zeros(1, complex), qb[:-1]])
+    ma, mb = _qmul(pa, pb, ha, hb)
+    norm = np.sqrt(np.abs(ma) ** 2 + np.abs(mb) ** 2)
+    f = _rotate(ma / norm, mb / norm, x[3:])
+    p = pre.shape[0]
+    f_ref = f[:, :p].mean(axis=1)
+    dv = np.cumsum(f[:, p:] - f_ref[:, None], axis=1).T * dt_s
+    return dv, f_ref
+
+
+def strapdown_stats(
+    imu_pre: ArrayLike, imu_seg: ArrayLike, peak: int, ft_rate_hz: float = 200.0
+) -> NDArray[np.float32]:
+    """The strapdown block of the segment statistics, shape (12, STRAPDOWN_COLS).
+
+    ``imu_pre`` (>= STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES, 6): the aligned IMU rows
+    just before the segment (:func:`segment_impact_pre`); its last ``STRAPDOWN_GUARD_SAMPLES``
+    rows (the force's foot, where the sole may already touch) are integrated, the
+    ``STRAPDOWN_PRE_SAMPLES`` before them are the constant-velocity reference window.
+    ``imu_seg`` (L, 6): the segment's aligned IMU rows; ``peak``: the detected state 2
+    (:func:`force_peak_index`), 1 <= peak < L. All at the F/T rate.
+
+    With dv(t) the velocity change since the reference window (:func:`strapdown_velocity`, in
+    the sensor frame of the window, m/s), v_r its mean over ``STRAPDOWN_REST_S`` after the peak
+    (within the middle half of [peak, L); the stance, where a foot is at rest: v_r ~ minus the
+    approach velocity, the carriage's V and the leg's descent) and E = min(L, peak +
+    ``STRAPDOWN_HORIZON_S``) (the end, bounded so that the reference's noise cannot integrate
+    over a long wheel period), column 0 holds in rows 0-2 dv at the peak, 3-5 v_r, 6-8 dv at
+    E - 1, 9-11 s1 = the time integral of dv - v_r over [0, peak) [m] (the sole's travel from
+    state 1 to state 2 if it rests in the stance); column 1 in rows 0-2 s2, the same over
+    [peak, E) [m], then |v_r| and its part normal to gravity (horizontal) [m/s], v_r along
+    gravity's up direction [m/s], |s1| and its horizontal part [m], |f_ref| [m/s^2]; rows 9-11
+    zero.
+    """
+    pre = np.asarray(imu_pre, dtype=float)
+    seg = np.asarray(imu_seg, dtype=float)
+    need = STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES
+    if pre.ndim != 2 or pre.shape[1] != 6:
+        raise ValueError(f"imu_pre: expected shape (n, 6), got {pre.shape}")
+    if pre.shape[0] < need:
+        raise SegmentError(
+            f"too few pre-contact samples for the strapdown: {pre.shape[0]} (need >= {need} before the segment)"
+        )
+    if seg.ndim != 2 or seg.shape[1] != 6:
+        raise ValueError(f"imu_seg: expected shape (L, 6), got {seg.shape}")
+    n = seg.shape[0]
+    if n < 2:
+        raise SegmentError(f"segment too short: {n} samples")
+    if not 1 <= peak < n:
+        raise ValueError(f"peak must be in [1, {n}), got {peak}")
+    if not ft_rate_hz > 0.0:
+        raise ValueError(f"ft_rate_hz must be > 0, got {ft_rate_hz}")
+    dt = 1.0 / ft_rate_hz
+    g = STRAPDOWN_GUARD_SAMPLES
+    ref = pre[pre.shape[0] - need : pre.shape[0] - g]
+    # the rest window: 0.1-0.3 s after the peak (a foot's stance, settled), within the middle
+    # half of [peak, L) for short segments; the horizon bounds the integration error's growth
+    # (the reference window's noise, 4 mm/s^2, integrates to ~5 mm/s per second) and the cost
+    lo = peak + min(int(round(STRAPDOWN_REST_S[0] * ft_rate_hz)), (n - peak) // 4)
+    hi = max(min(peak + int(round(STRAPDOWN_REST_S[1] * ft_rate_hz)), peak + 3 * (n - peak) // 4), lo + 1)
+    end = min(n, peak + int(round(STRAPDOWN_HORIZON_S * ft_rate_hz)))
+    dv_all, f_ref = strapdown_velocity(ref, np.concatenate([pre[pre.shape[0] - g :], seg[:end]], axis=0), dt)
+    dv = dv_all[g:]
+    rest = dv[lo:hi].mean(axis=0)
+    rel = dv - rest[None, :]
+    s1 = rel[:peak].sum(axis=0) * dt
+    s2 = rel[peak:end].sum(axis=0) * dt
+    norm_f = math.sqrt(float(f_ref @ f_ref))
+    up = f_ref / norm_f if norm_f > 0.0 else np.array([0.0, 0.0, 1.0])
+    rest_up = float(rest @ up)
+    s1_up = float(s1 @ up)
+    rest2, s12 = float(rest @ rest), float(s1 @ s1)
+    out = np.zeros((12, STRAPDOWN_COLS), np.float32)
+    out[:, 0] = np.concatenate([dv[peak], rest, dv[end - 1], s1])
+    out[:9, 1] = [
+        *s2,
+        math.sqrt(rest2),
+        math.sqrt(max(rest2 - rest_up * rest_up, 0.0)),  # the horizontal part (normal to gravity)
+        rest_up,
+        math.sqrt(s12),
+        math.sqrt(max(s12 - s1_up * s1_up, 0.0)),
+        norm_f,
+    ]
+    return out
 
 
 @dataclass

@@ -60,11 +60,16 @@ class FeatureSet:
 
 
 def build_features(
-    ds: Any, max_segment: int = DEFAULT_MAX_SEGMENT, progress: bool = False, stats: bool = False
+    ds: Any,
+    max_segment: int = DEFAULT_MAX_SEGMENT,
+    progress: bool = False,
+    stats: bool = False,
+    n_stats_cols: int = STATS_COLS,
 ) -> FeatureSet:
-    """Segment + DWT (+ segment statistics if ``stats``) every impact of an
-    :class:`~monitor.sim.impacts.ImpactDataset`."""
-    n_feat = feature_length(max_segment) + (STATS_COLS if stats else 0)
+    """Segment + DWT (+ ``n_stats_cols`` columns of segment statistics if ``stats``: with or
+    without the strapdown block, see :func:`~monitor.contact.features.contact_features`) every
+    impact of an :class:`~monitor.sim.impacts.ImpactDataset`."""
+    n_feat = feature_length(max_segment) + (n_stats_cols if stats else 0)
     rows, idx, segs = [], [], []
     failed: dict[int, str] = {}
     it: Any = range(len(ds))
@@ -81,6 +86,7 @@ def build_features(
                 ft_rate_hz=ds.ft_rate_hz,
                 imu_rate_hz=ds.imu_rate_hz,
                 stats=stats,
+                n_stats_cols=n_stats_cols,
             )
         except SegmentError as e:
             failed[i] = str(e)
