@@ -313,3 +313,22 @@ def test_stats_pipeline_learns_a_steady_level_and_roundtrips(tmp_path) -> None:
     save_checkpoint(r, net, "two_branch_cnn", meta=dict(meta, n_stats_cols=0), **norm)
     with pytest.raises(CheckpointError, match="tensor names"):
         load_checkpoint(r)
+
+
+def test_fold_records_per_mode() -> None:
+    """With the rows' modes, each fold's record holds the validation fraction within 1 mm per
+    mode, consistent with the all-modes fraction (a row-weighted mean of them)."""
+    from monitor.contact.training import plan_cnn, train_cnns
+
+    torch.set_num_threads(1)
+    x, y = _toy(24, np.random.default_rng(6))
+    modes = ["planar_foot", "driving_wheel", "locked_wheel"] * 8
+    plan = plan_cnn(x, y, folds=2, epochs=1, patience=1, hidden=4, seed=1, modes=modes)
+    res = train_cnns([plan], workers=1, progress=False)[0]
+    for rec in res.folds:
+        rows = rec["val_rows_by_mode"]
+        assert sum(rows.values()) == 12 and set(rows) == set(modes)
+        mean = sum(np.array(rec["val_within_1mm_by_mode"][m]) * n for m, n in rows.items()) / 12
+        np.testing.assert_allclose(mean, rec["val_within_1mm"], atol=1e-12)
+    with pytest.raises(ValueError, match="modes"):
+        plan_cnn(x, y, folds=2, epochs=1, modes=modes[:5])

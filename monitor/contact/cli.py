@@ -171,6 +171,7 @@ def train_models(
             n_stats_cols=n_stats,
             branch_dropout=branch_dropout,
             final_refit=final_refit,
+            modes=list(modes[tr]),
         )
         prepared.append(
             {
@@ -316,9 +317,9 @@ def evaluate_models(model_dir: Path, data: Path, pre_contact_s: float | None = N
     """Tables III, IV, V equivalents for the datasets found under ``data``.
 
     ``pre_contact_s``: cut each record to start this long before the detected contact (as
-    :class:`~monitor.contact.features.StreamingSegmenter` delivers impacts, 0.2 s) instead of
-    scoring the simulator's whole record (which starts with the carriage's start-up, inside the
-    tare's window).
+    :class:`~monitor.contact.features.StreamingSegmenter` delivers impacts, ~0.25 s) instead of
+    scoring the simulator's whole record (which starts with the carriage's start-up; since the
+    tare is taken next to contact, both give the same features when enough samples are left).
     """
     import numpy as np
     import torch
@@ -587,7 +588,9 @@ def register(sub: Any) -> None:
     t.add_argument("data", help="dataset directory from `slipmon sim impacts` (nm.npz, em.npz)")
     t.add_argument("-o", "--output", required=True, help="model directory to write")
     t.add_argument("--nets", nargs="+", default=["normal", "millet"], choices=["normal", "millet"])
-    t.add_argument("--epochs", type=int, default=40, help="epochs per fold (the cosine schedule spans them)")
+    t.add_argument(
+        "--epochs", type=int, default=60, help="epochs per fold (the cosine schedule spans them; 40 before 2026-12-13)"
+    )
     t.add_argument("--patience", type=int, default=10, help="early stopping: epochs without a better val loss")
     t.add_argument("--folds", type=int, default=5)
     t.add_argument("--seed", type=int, default=0)

@@ -1,6 +1,6 @@
 """Impact segmentation and DWT features (2024 paper, Sec. 4.4).
 
-Pipeline for one impact: tare the F/T channels on the pre-contact samples, align the IMU
+Pipeline for one impact: tare the F/T channels on the samples just before contact, align the IMU
 (400 Hz) to the F/T time base (200 Hz), find the contact segment from the z force
 (automatic detector replacing the paper's manual marking), decompose each of the 12
 channels with db4 over five levels (PyWavelets ``wavedec``), concatenate the detail
@@ -53,11 +53,14 @@ __all__ = [
     "STRAPDOWN_GUARD_SAMPLES",
     "STRAPDOWN_REST_S",
     "STRAPDOWN_HORIZON_S",
+    "TARE_SAMPLES",
+    "TARE_GUARD_SAMPLES",
     "SegmentError",
     "Segment",
     "RawImpact",
     "align_imu",
     "find_segment",
+    "tare_window",
     "segment_impact",
     "segment_impact_pre",
     "feature_length",
@@ -85,7 +88,10 @@ STRAPDOWN_GUARD_SAMPLES = 4  # samples before the detected start that are integr
 STRAPDOWN_REST_S = (0.1, 0.3)  # the rest (stance) window after the force peak [s]
 STRAPDOWN_HORIZON_S = 1.2  # the strapdown quantities end at most this long after the force peak [s]
 MIN_SEGMENT = 16  # fewer contact samples than this (80 ms at 200 Hz) is not an impact
-_BASELINE_SAMPLES = 20  # pre-contact samples used for the tare (100 ms at 200 Hz)
+TARE_SAMPLES = 20  # the F/T tare window: this many samples (100 ms at 200 Hz) ...
+TARE_GUARD_SAMPLES = 4  # ... ending this many samples (20 ms) before the detected contact start
+_FIXED_POINT_SCAN = 3  # earlier self-consistent starts looked for (find_segment)
+_BASELINE_SAMPLES = 20  # the detector's first pass tares on the record's first samples (100 ms)
 
 
 class SegmentError(ValueError):
@@ -138,13 +144,66 @@ def align_imu(ft_t_s: ArrayLike, imu_t_s: ArrayLike, imu: ArrayLike) -> NDArray[
     return np.stack([np.interp(ft_t, st, sm[:, c]) for c in range(6)], axis=1)
 
 
+def _detect(
+    f: NDArray[np.float64], tare: float, sigma: float, min_threshold_n: float, noise_factor: float, first: int = 0
+) -> Segment:
+    """Contact [start, end) in the z force ``f`` tared by ``tare`` with noise ``sigma`` (one
+    pass), looked for from sample ``first`` on (the start of the tare window: what comes
+    before it is not part of this record's idle level)."""
+    thr = max(min_threshold_n, noise_factor * sigma)
+    ft = f - tare
+    on, start = _onset(ft, thr, first)
+    peak = on + int(np.argmax(ft[on:]))
+    below = ft[peak:] <= thr
+    three = np.flatnonzero(below[:-2] & below[1:-1] & below[2:]) if below.size >= 3 else np.zeros(0, np.int64)
+    end = peak + int(three[0]) if three.size else -1
+    if end < 0:
+        raise SegmentError("contact never breaks within the record (no lift-off)")
+    if end - start < MIN_SEGMENT:
+        raise SegmentError(f"contact too short: {end - start} samples (need >= {MIN_SEGMENT})")
+    return Segment(start=start, end=end, threshold_n=thr, tare=(tare,))
+
+
+def _onset(ft: NDArray[np.float64], thr: float, first: int) -> tuple[int, int]:
+    """(first sample above ``thr`` from ``first`` on, the contact start backed up from it)."""
+    hit = ft[first:] > thr
+    if not hit.any():
+        raise SegmentError(f"no contact found: z force never exceeds the {thr:.2f} N threshold")
+    on = first + int(np.argmax(hit))
+    low = np.flatnonzero(ft[first:on] <= thr / 3.0)
+    return on, (first + int(low[-1]) + 1 if low.size else on)
+
+
+def tare_window(start: int) -> tuple[int, int]:
+    """The F/T tare window [lo, hi) of a contact that starts at sample ``start``:
+    ``TARE_SAMPLES`` samples ending ``TARE_GUARD_SAMPLES`` before it. Raises
+    :class:`SegmentError` when the record has fewer pre-contact samples than that."""
+    need = TARE_SAMPLES + TARE_GUARD_SAMPLES
+    if start < need:
+        raise SegmentError(
+            f"too few pre-contact samples for the tare: {start} before the detected contact (need >= {need})"
+        )
+    return start - need, start - TARE_GUARD_SAMPLES
+
+
 def find_segment(fz_n: ArrayLike, *, min_threshold_n: float = 2.0, noise_factor: float = 6.0) -> Segment:
-    """Entering and breaking contact from the F/T z force (tared on its first samples).
+    """Entering and breaking contact from the F/T z force, and the tare next to contact.
 
     Contact starts at the first sample above the threshold ``max(min_threshold_n,
     noise_factor * noise_sigma)``, backed up to the last sample below a third of it (the
     force's foot); it ends at the first sample after the force peak that falls below the
-    threshold and stays there for 3 samples. Raises :class:`SegmentError`.
+    threshold and stays there for 3 samples. The tare and the noise level (median and scaled
+    MAD) come from the window just before the contact (:func:`tare_window`: the
+    ``TARE_SAMPLES`` samples that end ``TARE_GUARD_SAMPLES`` before its start, the same samples
+    whatever the record holds before them, as a live stream's impact has them). As the window
+    depends on the start, a first pass tares on the record's first ``_BASELINE_SAMPLES``
+    samples to find the contact roughly (on the next ones, up to twice, if that "contact"
+    begins right where those samples end: their level was off, not the idle force), then the
+    detection is repeated with the window of the start found until the start is
+    self-consistent (the earliest such start, see the code).
+    ``tare`` is the median of the final start's window. Raises
+    :class:`SegmentError`, also when fewer than ``TARE_SAMPLES + TARE_GUARD_SAMPLES`` samples
+    precede the contact.
     """
     f = np.asarray(fz_n, dtype=float)
     if f.ndim != 1:
@@ -153,29 +212,67 @@ def find_segment(fz_n: ArrayLike, *, min_threshold_n: float = 2.0, noise_factor:
         raise SegmentError(f"too few samples: {f.size} (need >= {_BASELINE_SAMPLES + MIN_SEGMENT})")
     if not np.all(np.isfinite(f)):
         raise SegmentError("NaN or inf in the force samples")
-    base = f[:_BASELINE_SAMPLES]
-    tare = float(np.median(base))
-    sigma = float(1.4826 * np.median(np.abs(base - tare)))
-    thr = max(min_threshold_n, noise_factor * sigma)
-    ft = f - tare
-    above = np.flatnonzero(ft > thr)
-    if above.size == 0:
-        raise SegmentError(f"no contact found: z force never exceeds the {thr:.2f} N threshold")
-    on = int(above[0])
-    low = np.flatnonzero(ft[:on] <= thr / 3.0)
-    start = int(low[-1]) + 1 if low.size else on
-    peak = on + int(np.argmax(ft[on:]))
-    below = ft[peak:] <= thr
-    end = -1
-    for k in range(below.size - 2):
-        if below[k] and below[k + 1] and below[k + 2]:
-            end = peak + k
+
+    def median(x: NDArray[np.float64]) -> float:  # np.median's value (the same floats), faster on 20 samples
+        xs = np.sort(x)
+        m = xs.size // 2
+        return float(xs[m]) if xs.size % 2 else float(0.5 * (xs[m - 1] + xs[m]))
+
+    def robust(base: NDArray[np.float64]) -> tuple[float, float]:
+        t = median(base)
+        return t, 1.4826 * median(np.abs(base - t))
+
+    def own(k: int) -> Segment:  # the detection with the tare window of a start at k
+        lo, hi = tare_window(k)
+        return _detect(f, *robust(f[lo:hi]), min_threshold_n, noise_factor, lo)
+
+    starts: dict[int, int] = {}
+
+    def own_start(k: int) -> int:  # only the start of own(k) (the iteration needs no more)
+        if k not in starts:
+            lo, hi = tare_window(k)
+            tare, sigma = robust(f[lo:hi])
+            starts[k] = _onset(f - tare, max(min_threshold_n, noise_factor * sigma), lo)[1]
+        return starts[k]
+
+    seg = _detect(f, *robust(f[:_BASELINE_SAMPLES]), min_threshold_n, noise_factor)
+    j = 0
+    while seg.start <= j + _BASELINE_SAMPLES and j < 2 * _BASELINE_SAMPLES:
+        # "contact" right at the end of the first-pass window: the window's level is off (e.g.
+        # a start-up transient below the idle level), not a foot; take the next samples
+        j += _BASELINE_SAMPLES
+        if f.size < j + _BASELINE_SAMPLES + MIN_SEGMENT:
             break
-    if end < 0:
-        raise SegmentError("contact never breaks within the record (no lift-off)")
-    if end - start < MIN_SEGMENT:
-        raise SegmentError(f"contact too short: {end - start} samples (need >= {MIN_SEGMENT})")
-    return Segment(start=start, end=end, threshold_n=thr, tare=(tare,))
+        seg = _detect(f, *robust(f[j : j + _BASELINE_SAMPLES]), min_threshold_n, noise_factor, j)
+    # The window moves with the start it was taken for: iterate to a fixed point (a start whose
+    # own window gives it back; a cycle of two neighbouring starts, which the noise can make,
+    # ends at its earlier one). The noise can also leave two neighbouring fixed points; the
+    # earliest within _FIXED_POINT_SCAN samples before the one found is taken, so the result
+    # does not depend on where the first pass started (e.g. on the record's length before contact).
+    seen: dict[int, int] = {}  # start -> the start its own window gives
+    k = seg.start
+    while k not in seen and len(seen) < 8:
+        seen[k] = own_start(k)
+        k = seen[k]
+    if k in seen and seen[k] != k:  # a cycle: its earliest start
+        cycle = [k]
+        while seen[cycle[-1]] not in cycle:
+            cycle.append(seen[cycle[-1]])
+        k = min(cycle)
+    for j in range(_FIXED_POINT_SCAN, 0, -1):
+        if k - j < TARE_SAMPLES + TARE_GUARD_SAMPLES:
+            continue
+        try:
+            fixed = own_start(k - j) == k - j
+        except SegmentError:
+            fixed = False
+        if fixed:
+            k -= j
+            break
+    seg = own(k)
+    seg = Segment(k, seg.end, seg.threshold_n, seg.tare)
+    tare_window(seg.start)
+    return seg
 
 
 def segment_impact_pre(
@@ -201,7 +298,8 @@ def segment_impact_pre(
     if pre_samples < 0:
         raise ValueError(f"pre_samples must be >= 0, got {pre_samples}")
     seg = find_segment(f[:, 2])
-    tare = np.median(f[:_BASELINE_SAMPLES], axis=0)
+    lo, hi = tare_window(seg.start)
+    tare = np.median(f[lo:hi], axis=0)
     aligned = align_imu(ft_t, imu_t, i)
     sig = np.concatenate([f - tare[None, :], aligned], axis=1)[seg.start : seg.end]
     pre = aligned[max(0, seg.start - pre_samples) : seg.start]
@@ -220,7 +318,8 @@ def segment_impact(
     """The 12-channel contact signals (L, 12) of one impact, and its segment.
 
     Missing stamps are taken as ``k / rate`` from 0 for both sensors. F/T channels are
-    tared with the median of their first samples.
+    tared with the median of the ``TARE_SAMPLES`` samples that end ``TARE_GUARD_SAMPLES``
+    before the detected contact (:func:`tare_window`), not of the record's first samples.
     """
     sig, _, seg = segment_impact_pre(ft, imu, ft_t_s, imu_t_s, ft_rate_hz=ft_rate_hz, imu_rate_hz=imu_rate_hz)
     return sig, seg
@@ -566,12 +665,19 @@ class StreamingSegmenter:
     Push samples as they come (:meth:`push_ft`, :meth:`push_imu`, time stamps in seconds on
     one clock); :meth:`pop` yields each :class:`RawImpact` once its contact has ended and
     ``post_s`` more F/T samples have arrived. Each impact carries ``pre_s`` of samples
-    before contact (for the tare). The detector matches :func:`find_segment`: a rolling
-    tare on the idle stream, contact above ``threshold_n``. Pure: no clock, no I/O.
+    before the threshold crossing: what :func:`segment_impact_pre` needs before the detected
+    start (the tare window, ``TARE_SAMPLES + TARE_GUARD_SAMPLES``, inside the strapdown's
+    ``STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES``, 170 ms at 200 Hz) plus the few samples
+    by which the start is backed up from the crossing; 0.25 s (50 samples) leaves 80 ms for
+    that. ``pre_s`` below the strapdown's need at ``ft_rate_hz`` is refused (ValueError). An
+    impact that follows the previous one sooner than that carries fewer samples, and its
+    segmentation fails with a :class:`SegmentError` that says so. The detector matches
+    :func:`find_segment`: a rolling tare on the idle stream (its last 40 samples, i.e. next to
+    contact, like the batch tare window), contact above ``threshold_n``. Pure: no clock, no I/O.
     """
 
     threshold_n: float = 2.0
-    pre_s: float = 0.2
+    pre_s: float = 0.25
     post_s: float = 0.15
     max_impact_s: float = 40.0
     _ft: deque[tuple[float, NDArray[np.float64]]] = field(default_factory=deque, repr=False)
@@ -584,6 +690,17 @@ class StreamingSegmenter:
     _idle: deque[float] = field(default_factory=lambda: deque(maxlen=40), repr=False)
     _ready: deque[RawImpact] = field(default_factory=deque, repr=False)
     dropped: int = 0
+    ft_rate_hz: float = 200.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.ft_rate_hz) and self.ft_rate_hz > 0.0):
+            raise ValueError(f"ft_rate_hz must be > 0, got {self.ft_rate_hz}")
+        need = max(STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES, TARE_SAMPLES + TARE_GUARD_SAMPLES)
+        need_s = need / self.ft_rate_hz
+        if not (math.isfinite(self.pre_s) and self.pre_s >= need_s):
+            raise ValueError(f"pre_s must be >= {need_s:.3f} s (the tare and strapdown windows), got {self.pre_s}")
+        if not (math.isfinite(self.post_s) and self.post_s >= 0.0):
+            raise ValueError(f"post_s must be >= 0, got {self.post_s}")
 
     def push_ft(self, t_s: float, sample: ArrayLike) -> None:
         """One F/T sample (6,) [N, N m] at ``t_s``. Non-finite samples are counted and dropped."""

@@ -29,6 +29,7 @@ from monitor.contact.features import (
     SegmentError,
     feature_length,
     impact_features,
+    tare_window,
 )
 from monitor.contact.model import Ref27Net, TwoBranchCNN
 
@@ -114,7 +115,8 @@ def ref27_inputs(ds: Any, rows: Sequence[int], segments: NDArray[np.int64]) -> N
         ft = ds.ft_of(int(i)).astype(float)
         imu = ds.imu_of(int(i)).astype(float)
         s, e = segments[k]
-        tare = np.median(ft[:20, 2])
+        lo, hi = tare_window(int(s))  # the features' tare: the samples just before contact
+        tare = np.median(ft[lo:hi, 2])
         ratio = ds.imu_rate_hz / ds.ft_rate_hz
         out[k] = (
             ds.meta["speed_m_s"][i],
@@ -378,6 +380,7 @@ def plan_cnn(
     only_folds: Sequence[int] | None = None,
     branch_dropout: float = 0.0,
     final_refit: bool = False,
+    modes: Sequence[str] | None = None,
 ) -> CnnPlan:
     """The k-fold jobs training the two-branch CNN on ``x`` (n, 12, N) -> ``y_m`` (n, 3) [m].
 
@@ -396,6 +399,8 @@ def plan_cnn(
     (:func:`~monitor.contact.features.segment_stats`), fed to the network's statistics
     sub-pipeline (standardised on the training rows); 0: the paper's network.
     ``only_folds``: train only these folds (quick A/B comparisons on a fold).
+    ``modes`` (n,), optional: each row's motion mode; each fold's record then also holds the
+    validation fraction within 1 mm per mode (``val_within_1mm_by_mode``).
 
     ``final_refit``: after the folds, train one more network on all rows of ``x`` for
     ``median(best epoch) + 1`` epochs of the same ``epochs``-long schedule (the epoch count
@@ -420,6 +425,9 @@ def plan_cnn(
     t_mean, t_std = y_mm.mean(0), y_mm.std(0).clamp_min(1e-3)
     weight = 1.0 / t_std if loss == "std" else torch.ones(3)
     splits = kfold_indices(x.shape[0], folds, seed) if folds >= 2 else [(np.arange(x.shape[0]), np.arange(x.shape[0]))]
+    if modes is not None and len(modes) != x.shape[0]:
+        raise ValueError(f"modes: expected {x.shape[0]} entries, got {len(modes)}")
+    mode_arr = None if modes is None else np.asarray(modes)
     common = {
         "n_features": int(n_det),
         "n_stats_cols": int(n_stats_cols),
@@ -483,7 +491,9 @@ def plan_cnn(
         )
 
     def finish(outs: list[Any], refit_out: Any = None) -> TrainResult:
-        res = _finish_cnn(jobs, outs, common, scale, loss)
+        fold_ids = [k for k in range(len(splits)) if only_folds is None or k in only_folds]  # the jobs' folds
+        val_modes = None if mode_arr is None else [mode_arr[splits[k][1]] for k in fold_ids]
+        res = _finish_cnn(jobs, outs, common, scale, loss, val_modes)
         res.fold_best_net = res.net
         if refit_out is not None:
             job = refit(outs)
@@ -509,25 +519,35 @@ def plan_cnn(
 
 
 def _finish_cnn(
-    jobs: list[dict[str, Any]], outs: list[Any], common: dict[str, Any], scale: NDArray[np.float64], loss: str
+    jobs: list[dict[str, Any]],
+    outs: list[Any],
+    common: dict[str, Any],
+    scale: NDArray[np.float64],
+    loss: str,
+    val_modes: Sequence[NDArray[Any]] | None = None,
 ) -> TrainResult:
     t_mean, t_std = common["t_mean"], common["t_std"]
     res: TrainResult | None = None
     best_val = math.inf
     records: list[dict[str, Any]] = []
     history: list[list[float]] = []
-    for job, (state, val, ep, hist, err) in zip(jobs, outs, strict=True):
+    for i_job, (job, (state, val, ep, hist, err)) in enumerate(zip(jobs, outs, strict=True)):
         k = int(job["fold"])
-        records.append(
-            {
-                "fold": k,
-                "val_loss": val,
-                "loss": loss,
-                "best_epoch": ep,
-                "epochs_run": len(hist),
-                "val_within_1mm": [float(np.mean(err[:, j] <= 1.0)) for j in range(3)],
+        rec: dict[str, Any] = {
+            "fold": k,
+            "val_loss": val,
+            "loss": loss,
+            "best_epoch": ep,
+            "epochs_run": len(hist),
+            "val_within_1mm": [float(np.mean(err[:, j] <= 1.0)) for j in range(3)],
+        }
+        if val_modes is not None:
+            vm = val_modes[i_job]
+            rec["val_within_1mm_by_mode"] = {
+                str(m): [float(np.mean(err[vm == m, j] <= 1.0)) for j in range(3)] for m in sorted(set(vm.tolist()))
             }
-        )
+            rec["val_rows_by_mode"] = {str(m): int(np.sum(vm == m)) for m in sorted(set(vm.tolist()))}
+        records.append(rec)
         history.append(hist)
         if val < best_val:
             best_val = val
