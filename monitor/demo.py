@@ -42,7 +42,8 @@ def register(sub: Any) -> None:
                    help="slope after the flat approach, builtin drive (default: 12)")
     p.add_argument("--speed", type=float, default=0.06, help="commanded speed in m/s, builtin drive (default: 0.06)")
     p.add_argument("--speedup", type=float, default=10.0, help="x real time (default: 10)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=1,
+                   help="noise seed of the builtin drive (default: 1; a world scenario uses its own seed)")
     p.set_defaults(func=_cmd)
 
 

@@ -133,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
     if args.train:
         if not args.data:
             raise ValueError("--train needs --data (the Nm dataset directory)")
+        from monitor.contact.features import STATS_COLS
         from monitor.contact.model import Ref27Net, TwoBranchCNN
         from monitor.contact.training import build_features, eq4_loss
 
@@ -140,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
         ds = load_dataset(Path(args.data) / "nm.npz")
         t = time.perf_counter()
         n_stats = est.n_stats_cols
-        fs = build_features(ds, est.max_segment, stats=n_stats > 0, n_stats_cols=n_stats or 8)
+        fs = build_features(ds, est.max_segment, stats=n_stats > 0, n_stats_cols=n_stats or STATS_COLS)
         feat_s = time.perf_counter() - t
         n_tr = int(0.8 * 0.8 * fs.x.shape[0])  # one CV fold's training rows
         x = torch.from_numpy(fs.x[:n_tr] / est.model.input_scale.numpy()[None, :, None]).float()
