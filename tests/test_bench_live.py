@@ -32,3 +32,27 @@ def test_bench_live_runs_and_the_daemon_path_equals_the_batch_path(tmp_path, cap
 def test_bench_live_refuses_a_missing_log(tmp_path):
     with pytest.raises(ValueError, match="no such file"):
         main(["--log", str(tmp_path / "none.mcap")])
+
+
+def test_bench_live_gap_variants_time_the_work_and_agree(tmp_path, capsys):
+    sc = scenario_from_dict({"name": "flat", "rover": "fluffy", "soil": "cmu_sandbox", "seed": 5,
+                             "duration_s": 3.0, "drive": {"speed_m_s": 0.05},
+                             "terrain": {"profile": "slope", "approach_m": 0.1, "length_m": 1.0,
+                                         "slope_deg": 0.0, "layer_depth_m": 0.02}})
+    run = simulate(sc)
+    log = tmp_path / "flat.mcap"
+    write_log(log, run.messages(), run_metadata(run))
+    assert main(["--log", str(log), "--samples", "40", "--repeat", "1", "--gap-ms", "1",
+                 "--gap-samples", "15", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["gap_wheel_states"] == 15 and res["gap_ms"] == 1.0
+    assert res["daemon_flags_equal_batch_flags"] is True
+    names = [k for k in res["cpu_us_per_wheel_state"] if "between" in k]
+    assert len(names) == 2 and all(res["cpu_us_per_wheel_state"][k] > 0 for k in names)
+    assert res["ratio_sleep_gap_vs_back_to_back"] > 0 and res["ratio_busy_gap_vs_back_to_back"] > 0
+
+
+@pytest.mark.parametrize("args", [["--gap-ms", "-1"], ["--gap-ms", "nan"], ["--gap-samples", "3"]])
+def test_bench_live_refuses_bad_gap_options(tmp_path, args):
+    with pytest.raises(ValueError, match="--gap"):
+        main(["--log", str(tmp_path / "none.mcap"), *args])
