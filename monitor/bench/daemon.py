@@ -36,14 +36,16 @@ from pathlib import Path
 
 import numpy as np
 
+from monitor.argtypes import nonneg_int, positive_float
+
 __all__ = ["add_arguments", "run", "main"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--duration", type=float, default=20.0, help="seconds of load (default 20)")
-    p.add_argument("--load", type=float, default=1.0, help="rate multiplier (default 1 = nominal)")
-    p.add_argument("--cameras", type=int, default=0, help="camera streams at 15 Hz (needs VSE calibrations)")
-    p.add_argument("--legs", type=int, default=0, help="wheel-leg F/T 200 Hz + IMU 400 Hz streams")
+    p.add_argument("--duration", type=positive_float, default=20.0, help="seconds of load (default 20)")
+    p.add_argument("--load", type=positive_float, default=1.0, help="rate multiplier (default 1 = nominal)")
+    p.add_argument("--cameras", type=nonneg_int, default=0, help="camera streams at 15 Hz (needs VSE calibrations)")
+    p.add_argument("--legs", type=nonneg_int, default=0, help="wheel-leg F/T 200 Hz + IMU 400 Hz streams")
     p.add_argument("--no-indicators", action="store_true", help="daemon does not publish the indicator topics")
     p.add_argument("--json", action="store_true")
 

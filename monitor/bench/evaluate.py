@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from monitor.argtypes import positive_int
+
 __all__ = ["main", "reference_evaluate", "breakdown", "ablations", "load_average"]
 
 
@@ -306,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--log", default="runs/bench_one_hour.mcap", help="log to evaluate (simulated if missing)")
     ap.add_argument("--scenario", default="bench_one_hour")
-    ap.add_argument("--repeat", type=int, default=3, help="evaluations to time (best and median reported)")
+    ap.add_argument("--repeat", type=positive_int, default=3, help="evaluations to time (best and median reported)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the (slow) previous-path baseline")
     ap.add_argument("--breakdown", action="store_true", help="also time each stage on its own, vs its reference")
     ap.add_argument("--ablations", action="store_true",

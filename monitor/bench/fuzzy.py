@@ -20,13 +20,15 @@ from typing import Any
 
 import numpy as np
 
+from monitor.argtypes import positive_int
+
 __all__ = ["add_arguments", "run", "main"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--batch", type=int, default=100_000, help="inputs per compiled batch (default: 100000)")
-    p.add_argument("--reference", type=int, default=300, help="skfuzzy evaluations timed (default: 300)")
-    p.add_argument("--repeat", type=int, default=5, help="best of this many repeats (default: 5)")
+    p.add_argument("--batch", type=positive_int, default=100_000, help="inputs per compiled batch (default: 100000)")
+    p.add_argument("--reference", type=positive_int, default=300, help="skfuzzy evaluations timed (default: 300)")
+    p.add_argument("--repeat", type=positive_int, default=5, help="best of this many repeats (default: 5)")
     p.add_argument("--json", action="store_true")
 
 

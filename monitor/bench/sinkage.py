@@ -18,6 +18,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from monitor.argtypes import positive_float, positive_int
+
 __all__ = ["add_arguments", "run", "main"]
 
 
@@ -44,8 +46,8 @@ def _rate(fn: Callable[[Any], Any], frames: list[Any], seconds: float) -> tuple[
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--frames", type=int, default=8, help="distinct rendered frames (default 8)")
-    p.add_argument("--seconds", type=float, default=3.0, help="time per measurement (default 3)")
+    p.add_argument("--frames", type=positive_int, default=8, help="distinct rendered frames (default 8)")
+    p.add_argument("--seconds", type=positive_float, default=3.0, help="time per measurement (default 3)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--core", type=int, default=None, help="CPU core to pin to (default: the last allowed)")
     p.add_argument("--json", action="store_true")
