@@ -257,3 +257,18 @@ def test_damage_anywhere_is_an_error_or_changes_nothing(log_path, tmp_path):
         assert got == full, f"damage {k} changed the messages silently"
         outcomes["same"] += 1
     assert outcomes["error"] > 60
+
+
+def test_writer_refuses_stamps_beyond_a_log_time_with_a_log_error(tmp_path):
+    """uint64 nanoseconds hold up to ~1.8e10 s: a larger stamp is a LogError, never struct.error."""
+    from monitor.logs.io import MAX_STAMP_S, LogError, LogReader, LogWriter
+
+    with LogWriter(tmp_path / "big.mcap") as w:
+        for bad in (1e12, MAX_STAMP_S * 1.0000001, float("inf"), -1.0):
+            with pytest.raises(LogError, match="bad stamp"):
+                w.write("rover/cmd", bad, {"stamp_s": 1.0, "speed_m_s": 0.0, "turn_rate_rad_s": 0.0})
+        w.write("rover/cmd", 1.0, {"stamp_s": 1.0, "speed_m_s": 0.0, "turn_rate_rad_s": 0.0})
+        w.write("rover/leg/leg0/ft", 1.5, {"stamp_s": 1.5, "force_n": [0, 0, 1], "torque_nm": [0, 0, 0]})
+    r = LogReader(tmp_path / "big.mcap")
+    assert [t for t, _, _ in r.raw_messages()] == ["rover/cmd"]          # unknown channel: ignored
+    assert [t for t, _, _ in r.raw_messages(include_unknown=True)] == ["rover/cmd", "rover/leg/leg0/ft"]

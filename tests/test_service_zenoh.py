@@ -169,24 +169,32 @@ def test_record_loses_nothing_at_nominal_rate(tmp_path):
     out = tmp_path / "rec.mcap"
     stop, ready = threading.Event(), threading.Event()
     counts: dict = {}
+    n = 200
+    last = 1.0 + 0.01 * (n - 1)
+
+    def on_message(key, d):   # the recorder stops once it has received the last one
+        if d.get("stamp_s") == last:
+            stop.set()
+
     th = threading.Thread(target=lambda: counts.update(record(listen, ["rover/**"], out, stop,
-                                                              on_ready=ready.set)))
+                                                              on_ready=ready.set, on_message=on_message)))
     th.start()
     assert ready.wait(10)
-    with zenoh.open(zenoh_config(client_settings([f"tcp/127.0.0.1:{port}"]))) as s:
-        pub = s.declare_publisher("rover/wheels")
-        deadline = time.monotonic() + 10
-        while not pub.matching_status.matching:
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
-        n = 200
-        for i in range(n):
-            pub.put(wheels(["a", "b"], ["a", "b"], 1.0 + 0.01 * i))
-            time.sleep(0.01)
-        pub.undeclare()
-    time.sleep(0.3)  # let the last samples cross the loopback link before stopping the recorder
-    stop.set()
-    th.join(20)
+    try:
+        with zenoh.open(zenoh_config(client_settings([f"tcp/127.0.0.1:{port}"]))) as s:
+            pub = s.declare_publisher("rover/wheels")
+            deadline = time.monotonic() + 10
+            while not pub.matching_status.matching:
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+            for i in range(n):
+                pub.put(wheels(["a", "b"], ["a", "b"], 1.0 + 0.01 * i))
+                time.sleep(0.01)   # the nominal rate (100 Hz), not a wait for a result
+            assert stop.wait(20), "the recorder never received the last message"
+            pub.undeclare()
+    finally:
+        stop.set()
+        th.join(20)
     assert counts["recorded"] == n
     topics = [t for t, _, _ in LogReader(out).raw_messages()]
     assert topics.count("rover/wheels") == n
@@ -231,3 +239,62 @@ def _gone(pid, timeout_s=2.0):
             return True
         time.sleep(0.05)
     return False
+
+
+def test_record_skips_out_of_range_stamps_and_a_foreign_clock_does_not_pin_log_times(tmp_path):
+    """One message stamped 1e12 s (beyond an MCAP log time) is skipped and counted; one on Unix
+    time among rover-clock stamps is kept but logged at its receive time on the rover clock,
+    so the wheel states after it keep their own stamps as log times."""
+    from monitor.logs.io import LogReader
+
+    port = free_port()
+    listen = ZenohSettings(mode="peer", listen=(f"tcp/127.0.0.1:{port}",), multicast_scouting=False)
+    out = tmp_path / "rec.mcap"
+    stop, ready = threading.Event(), threading.Event()
+    counts: dict = {}
+    errors: list = []
+
+    def on_message(key, d):
+        if key == "rover/end":
+            stop.set()
+
+    def go():
+        try:
+            counts.update(record(listen, ["rover/**"], out, stop, on_ready=ready.set, on_message=on_message))
+        except BaseException as e:   # surfaced by the assertions below
+            errors.append(e)
+            stop.set()
+
+    th = threading.Thread(target=go)
+    th.start()
+    assert ready.wait(10)
+    try:
+        with zenoh.open(zenoh_config(client_settings([f"tcp/127.0.0.1:{port}"]))) as s:
+            pub, other, end = (s.declare_publisher(k) for k in ("rover/wheels", "rover/mode", "rover/end"))
+            deadline = time.monotonic() + 10
+            while not (pub.matching_status.matching and end.matching_status.matching):
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+            for i in range(10):
+                pub.put(wheels(["a", "b"], ["a", "b"], 1.0 + 0.01 * i))
+            other.put(json.dumps({"stamp_s": 1e12, "mode": "drive"}))           # beyond uint64 ns
+            other.put(json.dumps({"stamp_s": "x"}))                               # not a number
+            other.put(json.dumps({"stamp_s": time.time(), "mode": "drive"}))    # Unix clock
+            for i in range(10):
+                pub.put(wheels(["a", "b"], ["a", "b"], 1.2 + 0.01 * i))
+            end.put(json.dumps({"stamp_s": 1.4}))
+            assert stop.wait(20), "the recorder never saw the last message"
+    finally:
+        stop.set()
+        th.join(20)
+    assert not errors, errors
+    assert counts["bad_stamp"] == 2 and counts["off_clock"] == 1 and counts["recorded"] == 22, counts
+    msgs = list(LogReader(out).raw_messages(include_unknown=True))
+    times = [t for _, t, _ in msgs]
+    assert times == sorted(times)
+    wheel_times = [t for k, t, _ in msgs if k == "rover/wheels"]
+    stamps = [json.loads(p)["stamp_s"] for k, _, p in msgs if k == "rover/wheels"]
+    np.testing.assert_allclose(wheel_times, stamps, atol=1e-9)   # not pinned to the Unix-time message
+    np.testing.assert_allclose(stamps, [1.0 + 0.01 * i for i in range(10)] + [1.2 + 0.01 * i for i in range(10)])
+    mode = [(t, json.loads(p)) for k, t, p in msgs if k == "rover/mode"]
+    assert len(mode) == 1 and mode[0][1]["stamp_s"] > 1e9 and mode[0][0] < 100.0

@@ -34,11 +34,14 @@ __all__ = [
     "decode_payload",
     "METADATA_NAME",
     "PROFILE",
+    "MAX_STAMP_S",
 ]
 
 METADATA_NAME = "slipmon"
 PROFILE = "slipmon"
 _NS = 1_000_000_000
+# The latest stamp an MCAP log time (uint64 nanoseconds) can hold: ~1.8e10 s (year 2554).
+MAX_STAMP_S = (2**64 - 1) / _NS
 CHUNK_BYTES = 64 * 1024  # small chunks: a crash or truncation loses at most ~1 s of data
 
 
@@ -95,8 +98,8 @@ class LogWriter:
 
     def write(self, topic: str, stamp_s: float, payload: Mapping[str, Any]) -> None:
         """Append one message; ``stamp_s`` becomes the MCAP log time (non-decreasing across the file)."""
-        if not math.isfinite(stamp_s) or stamp_s < 0:
-            raise LogError(f"{self.path}: {topic}: bad stamp {stamp_s}")
+        if not math.isfinite(stamp_s) or stamp_s < 0 or stamp_s * _NS >= 2**64 - 1:
+            raise LogError(f"{self.path}: {topic}: bad stamp {stamp_s} (must be finite, 0 to {MAX_STAMP_S:.3g} s)")
         ns = int(round(stamp_s * _NS))
         if ns < self._last_ns:
             raise LogError(f"{self.path}: {topic}: time goes backwards at t={stamp_s:.6f} s")
@@ -256,11 +259,13 @@ class LogReader:
         return self.metadata.get("ground_truth", "") == "none"
 
     # -- streaming
-    def _message_blocks(self, stats: ReadStats) -> Iterator[list[tuple[str, int, bytes]]]:
+    def _message_blocks(self, stats: ReadStats,
+                        include_unknown: bool = False) -> Iterator[list[tuple[str, int, bytes]]]:
         """Messages of known channels in blocks of up to :data:`BLOCK_MESSAGES`:
         ``(topic, log_time_ns, json bytes)``.
 
-        Unknown channels are counted in ``stats.ignored_channels``; a damaged file raises
+        Unknown channels are counted in ``stats.ignored_channels`` (with ``include_unknown``
+        they are passed on too, unchecked); a damaged file raises
         :class:`LogError` naming the time and channel of the last good message.
         """
         from mcap.records import Channel, Message, Schema
@@ -294,7 +299,8 @@ class LogReader:
                     topic, known = ch
                     if not known:
                         ignored[topic] = ignored.get(topic, 0) + 1
-                        continue
+                        if not include_unknown:
+                            continue
                     block.append((topic, rec.log_time, rec.data))
                     if len(block) >= BLOCK_MESSAGES:
                         last = block[-1][:2]
@@ -312,10 +318,15 @@ class LogReader:
         if block:
             yield block
 
-    def raw_messages(self, stats: ReadStats | None = None) -> Iterator[tuple[str, float, bytes]]:
-        """``(topic, log_time_s, json bytes)`` in file order; a damaged file raises :class:`LogError`."""
+    def raw_messages(self, stats: ReadStats | None = None,
+                     include_unknown: bool = False) -> Iterator[tuple[str, float, bytes]]:
+        """``(topic, log_time_s, json bytes)`` in file order; a damaged file raises :class:`LogError`.
+
+        ``include_unknown``: also the channels this version has no schema for (e.g. the
+        wheel-leg ``<prefix>/leg/<leg>/ft`` that ``slipmon record`` stores), undecoded.
+        """
         stats = stats if stats is not None else ReadStats()
-        for block in self._message_blocks(stats):
+        for block in self._message_blocks(stats, include_unknown):
             for topic, log_ns, data in block:
                 yield topic, log_ns / _NS, data
 

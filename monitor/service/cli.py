@@ -6,8 +6,12 @@ import argparse
 import json
 import sys
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+from monitor.cli import CliError
 
 __all__ = ["register"]
 
@@ -21,6 +25,23 @@ def _zenoh_args(p: argparse.ArgumentParser, *, server: bool) -> None:
     g.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="connect endpoint, repeatable" + ("" if server else " (default tcp/127.0.0.1:7447)"))
     g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config file (endpoints above override)")
+
+
+@contextmanager
+def _zenoh_errors() -> Iterator[None]:
+    """zenoh's own errors (a bad endpoint, a port in use, no router in client mode, a bad key
+    expression) and an error reply to the status query become one-line :class:`CliError`\\ s."""
+    import zenoh
+
+    from monitor.service.runner import StatusQueryError
+    from monitor.service.transport import zenoh_error_message
+
+    try:
+        yield
+    except zenoh.ZError as e:
+        raise CliError(f"zenoh: {zenoh_error_message(e)}") from None
+    except StatusQueryError as e:
+        raise CliError(str(e)) from None
 
 
 def register(sub: Any) -> None:
@@ -50,7 +71,8 @@ def register(sub: Any) -> None:
     p = sub.add_parser("replay", help="publish a log's sensor channels over Zenoh")
     p.add_argument("log", help="an MCAP log")
     p.add_argument("--rate", type=float, default=1.0, help="x real time; 'inf' = as fast as possible (default 1)")
-    p.add_argument("--prefix", default="rover")
+    p.add_argument("--prefix", default="rover", help="key prefix to publish under (default rover)")
+    p.add_argument("--log-prefix", help="the log's own key prefix (default: that of its first sensor channel)")
     _zenoh_args(p, server=False)
     p.set_defaults(func=_cmd_replay)
 
@@ -58,28 +80,31 @@ def register(sub: Any) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from monitor.service.config import load_daemon_config
+    from monitor.service.config import check_prefix, load_daemon_config
     from monitor.service.runner import install_signal_handlers, run_daemon
+    from monitor.service.transport import listen_endpoints
 
     cfg = load_daemon_config(args.config)
     cfg = replace(cfg, zenoh=cfg.zenoh.with_overrides(args.mode, args.listen, args.connect, args.zenoh_config))
-    if args.prefix:
-        cfg = replace(cfg, prefix=args.prefix)
+    if args.prefix is not None:
+        cfg = replace(cfg, prefix=check_prefix(args.prefix, "--prefix"))
     stop = threading.Event()
     install_signal_handlers(stop)
 
     def ready(d: Any) -> None:
         print(f"slipmon daemon running: prefix {cfg.prefix}, rover {d.rover.name}, soil {d.soil.name}, "
-              f"listening on {', '.join(cfg.zenoh.listen) or '-'}", flush=True)
+              f"listening on {', '.join(listen_endpoints(cfg.zenoh)) or '-'}", flush=True)
 
-    return run_daemon(cfg, stop, ready, freeze_gc=True)
+    with _zenoh_errors():
+        return run_daemon(cfg, stop, ready, freeze_gc=True)
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
     from monitor.service.runner import client_settings, query_status
 
     try:
-        st = query_status(client_settings(args.connect, args.zenoh_config), args.prefix, args.part, args.timeout)
+        with _zenoh_errors():
+            st = query_status(client_settings(args.connect, args.zenoh_config), args.prefix, args.part, args.timeout)
     except TimeoutError as e:
         print(f"slipmon status: {e}", file=sys.stderr)
         return 1
@@ -110,9 +135,12 @@ def _cmd_record(args: argparse.Namespace) -> int:
             "ground_truth": "none", "source": "slipmon record"}
     stop = threading.Event()
     install_signal_handlers(stop)
-    counts = record(client_settings(args.connect, args.zenoh_config), args.keys, args.output, stop,
-                    duration_s=args.duration, metadata=meta)
-    print(f"recorded {counts['recorded']} messages to {args.output} ({counts['not_json']} not JSON, skipped)")
+    with _zenoh_errors():
+        counts = record(client_settings(args.connect, args.zenoh_config), args.keys, args.output, stop,
+                        duration_s=args.duration, metadata=meta)
+    print(f"recorded {counts['recorded']} messages to {args.output} ({counts['not_json']} not JSON and "
+          f"{counts['bad_stamp']} with an unusable stamp_s skipped; {counts['off_clock']} on another clock, "
+          "logged at their receive time)")
     return 0
 
 
@@ -121,6 +149,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     stop = threading.Event()
     install_signal_handlers(stop)
-    n = replay(client_settings(args.connect, args.zenoh_config), args.log, args.prefix, args.rate, stop)
-    print(f"replayed {n} messages from {args.log}")
+    counts: dict[str, int] = {}
+    with _zenoh_errors():
+        n = replay(client_settings(args.connect, args.zenoh_config), args.log, args.prefix, args.rate, stop,
+                   log_prefix=args.log_prefix, counts=counts)
+    print(f"replayed {n} messages from {args.log}: " + (", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+                                                         or "no sensor channel"))
     return 0

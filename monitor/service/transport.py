@@ -11,13 +11,23 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import threading
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any, Protocol
 
-from monitor.service.config import ZenohSettings
+from monitor.config import ConfigError
+from monitor.service.config import (
+    DEFAULT_CONNECT,
+    DEFAULT_LISTEN,
+    DEFAULT_MODE,
+    DEFAULT_MULTICAST_SCOUTING,
+    ZenohSettings,
+)
 
-__all__ = ["Transport", "ZenohTransport", "InMemoryTransport", "zenoh_config", "Publisher", "matched"]
+__all__ = ["Transport", "ZenohTransport", "InMemoryTransport", "zenoh_config", "Publisher", "matched", "open_session",
+           "ZenohError", "zenoh_error_message", "listen_endpoints"]
 
 log = logging.getLogger(__name__)
 
@@ -46,18 +56,94 @@ def matched(publisher: Any) -> bool:
     return bool(publisher.matching_status.matching)
 
 
+_ZENOH_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+
+
+def zenoh_error_message(e: BaseException) -> str:
+    """One readable line from a zenoh error (drops zenoh's Rust source locations)."""
+    text = _ZENOH_LOCATION.sub("", str(e)).strip()
+    m = re.search(r'msg: "(.*?)"', text)          # Json5Err(Message { msg: "...", ... })
+    if m:
+        text = m.group(1).replace('\\"', '"')
+    return " ".join(text.split()) or type(e).__name__
+
+
 def zenoh_config(settings: ZenohSettings) -> Any:
-    """A ``zenoh.Config`` from the settings (file first, then mode/endpoints/scouting on top)."""
+    """A ``zenoh.Config`` from the settings: the file first, then what the settings set on top.
+
+    A field the settings leave unset (``None``) keeps the file's value; where the file does
+    not set it either (it is at zenoh's own default: no mode, per-mode listen endpoints,
+    multicast scouting unset), the project default applies (peer, ``tcp/127.0.0.1:7447``, no
+    connect, multicast scouting and gossip off), so a partial file (e.g. only TLS) still
+    exposes nothing beyond loopback. Raises :class:`~monitor.config.ConfigError` for an
+    unreadable file or a bad endpoint.
+    """
     import zenoh
 
-    conf = zenoh.Config.from_file(settings.config_file) if settings.config_file else zenoh.Config()
-    conf.insert_json5("mode", json.dumps(settings.mode))
-    conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
-    conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
-    if not settings.multicast_scouting:
-        conf.insert_json5("scouting/gossip/enabled", "false")
+    where = ""
+    try:
+        zenoh_default = zenoh.Config()
+        if settings.config_file:
+            if not Path(settings.config_file).is_file():
+                raise ConfigError(f"zenoh config file {settings.config_file}: no such file")
+            conf = zenoh.Config.from_file(settings.config_file)
+        else:
+            conf = zenoh.Config()
+
+        def unset(key: str) -> bool:   # the file leaves it at zenoh's default
+            return bool(conf.get_json(key) == zenoh_default.get_json(key))
+
+        def choose(value: Any, key: str, default: Any) -> Any:
+            if value is not None:
+                return value
+            return default if unset(key) else None
+
+        mode = choose(settings.mode, "mode", DEFAULT_MODE)
+        effective_mode = mode if mode is not None else json.loads(conf.get_json("mode"))
+        # a client listens on nothing unless told to (zenoh's default for clients too)
+        listen = choose(settings.listen, "listen/endpoints", () if effective_mode == "client" else DEFAULT_LISTEN)
+        connect = choose(settings.connect, "connect/endpoints", DEFAULT_CONNECT)
+        multicast = choose(settings.multicast_scouting, "scouting/multicast/enabled", DEFAULT_MULTICAST_SCOUTING)
+        gossip_unset = unset("scouting/gossip/enabled")
+        for name, key, value in (("mode", "mode", mode), ("listen", "listen/endpoints", listen),
+                                 ("connect", "connect/endpoints", connect),
+                                 ("multicast_scouting", "scouting/multicast/enabled", multicast)):
+            where = name
+            if value is not None:
+                conf.insert_json5(key, json.dumps(list(value) if isinstance(value, tuple) else value))
+        if multicast is False and (settings.multicast_scouting is not None or gossip_unset):
+            where = "multicast_scouting"
+            conf.insert_json5("scouting/gossip/enabled", "false")
+    except zenoh.ZError as e:
+        src = f" (with {settings.config_file})" if settings.config_file else ""
+        if settings.config_file and not where:
+            raise ConfigError(f"zenoh config file {settings.config_file}: {zenoh_error_message(e)}") from None
+        raise ConfigError(f"zenoh {where}{src}: {zenoh_error_message(e)}") from None
     return conf
+
+
+def listen_endpoints(settings: ZenohSettings) -> list[str]:
+    """The endpoints a session on ``settings`` listens on (as resolved by :func:`zenoh_config`)."""
+    v = json.loads(zenoh_config(settings).get_json("listen/endpoints"))
+    if isinstance(v, dict):   # zenoh's per-mode form
+        v = v.get(settings.mode or DEFAULT_MODE, [])
+    return [str(e) for e in v] if isinstance(v, list) else []
+
+
+def open_session(settings: ZenohSettings) -> Any:
+    """``zenoh.open`` on the settings; a zenoh failure (port in use, no router to connect
+    to in client mode, ...) raises :class:`ZenohError` with one readable line."""
+    import zenoh
+
+    conf = zenoh_config(settings)
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as e:
+        raise ZenohError(f"cannot open the zenoh session: {zenoh_error_message(e)}") from None
+
+
+class ZenohError(OSError):
+    """A zenoh operation failed (the message is one line, without zenoh's source locations)."""
 
 
 class ZenohTransport:
@@ -67,7 +153,7 @@ class ZenohTransport:
         import zenoh
 
         self._zenoh = zenoh
-        self.session = zenoh.open(zenoh_config(settings))
+        self.session = open_session(settings)
         self._entities: list[Any] = []
         self._threads: list[threading.Thread] = []
         self._closed = threading.Event()
@@ -143,7 +229,7 @@ class ZenohTransport:
                 except Exception:
                     pass
             self._entities.clear()
-            self.session.close()  # type: ignore[no-untyped-call]  # (zenoh's stub has no annotations)
+            self.session.close()
         for t in self._threads:
             t.join(timeout=1.0)
 
