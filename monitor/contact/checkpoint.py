@@ -3,7 +3,8 @@
 A checkpoint holds the network's tensors plus the normalisation tensors ``norm.*``
 (input scale, target mean/std), and string metadata: format version, architecture
 (``kind``, ``n_features``, ``hidden``, ``max_segment``, optionally ``n_stats_cols`` and
-``stats_hidden`` for the segment-statistics sub-pipeline), training summary, and
+``stats_hidden`` for the segment-statistics sub-pipeline, ``readout_modes`` (the mode names)
+for the mode-gated linear readout), training summary, and
 ``sha256`` over the tensors (names, dtypes, shapes, bytes). :func:`load_checkpoint`
 refuses a file that is not safetensors, whose hash does not match (tampered), or whose
 tensors do not fit the architecture its metadata names (wrong shape).
@@ -64,11 +65,17 @@ def _build(kind: str, meta: Mapping[str, Any]) -> torch.nn.Module:
             raise CheckpointError(
                 f"n_stats_cols must be 0, {SEGMENT_STATS_COLS} or {STATS_COLS} (the feature layouts), got {n_stats}"
             )
+        readout = meta.get("readout_modes", [])
+        if not isinstance(readout, list) or not all(isinstance(m, str) for m in readout):
+            raise CheckpointError(f"readout_modes must be a list of mode names, got {readout!r}")
+        if readout and not n_stats:
+            raise CheckpointError("a readout needs the segment statistics (n_stats_cols > 0)")
         return TwoBranchCNN(
             int(meta["n_features"]),
             hidden=int(meta["hidden"]),
             n_stats_cols=n_stats,
             stats_hidden=int(meta.get("stats_hidden", 64)),
+            readout_modes=len(readout),
         )
     if kind == "ref27":
         return Ref27Net(hidden=int(meta["hidden"]))

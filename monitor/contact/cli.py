@@ -78,13 +78,18 @@ def train_models(
     schedule: str = "cosine",
     branch_dropout: float = 0.8,
     final_refit: bool = True,
+    readout: bool = True,
+    readout_lambda: float | None = None,
 ) -> dict[str, Any]:
     """Train the normal-terrain and millet nets (+ the ref. [27] baseline on driving-wheel data).
 
     With ``final_refit`` the shipped nets (``out/<net>.safetensors``) are the refits on the
     whole 80 % training split, and the best folds' nets go to ``out/fold_best/`` (a model
     directory of their own, with the same ``training.json`` and ref. [27] baseline), so that
-    both can be scored on the test split by ``slipmon contact evaluate``.
+    both can be scored on the test split by ``slipmon contact evaluate``. With ``readout`` (the
+    default; needs the statistics and more than one fold) both carry the mode-gated linear
+    readout of :mod:`monitor.contact.readout`, its blend weights chosen on the validation folds
+    (``training.json``: ``nets.<net>.readout``).
     """
     import numpy as np
     import torch
@@ -92,6 +97,7 @@ def train_models(
     from monitor.contact.checkpoint import save_checkpoint
     from monitor.contact.config import load_wheel_leg
     from monitor.contact.features import SEGMENT_STATS_COLS, STATS_COLS, feature_length
+    from monitor.contact.readout import READOUT_LAMBDA
     from monitor.contact.training import (
         build_features,
         plan_cnn,
@@ -108,6 +114,8 @@ def train_models(
     torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
     n_stats = (STATS_COLS if strapdown else SEGMENT_STATS_COLS) if stats else 0
+    readout = bool(readout and n_stats and folds >= 2)
+    lam = READOUT_LAMBDA if readout_lambda is None else float(readout_lambda)
     summary: dict[str, Any] = {
         "seed": seed,
         "threads": threads,
@@ -125,6 +133,8 @@ def train_models(
         "schedule": schedule,
         "branch_dropout": branch_dropout,
         "final_refit": final_refit,
+        "readout": readout,
+        "readout_lambda": lam if readout else None,
         "nets": {},
     }
     prepared: list[dict[str, Any]] = []
@@ -172,6 +182,8 @@ def train_models(
             branch_dropout=branch_dropout,
             final_refit=final_refit,
             modes=list(modes[tr]),
+            readout=readout,
+            readout_lambda=lam,
         )
         prepared.append(
             {
@@ -213,6 +225,8 @@ def train_models(
             "limit": limit,
             "loss": loss,
         }
+        if res.readout is not None:
+            meta["readout_modes"] = list(res.readout["modes"])
         kept = [(out, res.net, {**meta, "final_refit": res.refit is not None})]
         if res.refit is not None:
             meta["refit_epochs"] = res.refit["epochs"]
@@ -244,6 +258,7 @@ def train_models(
             "folds": res.folds,
             "best_fold": res.best_fold,
             "final_refit": res.refit,
+            "readout": res.readout,
             "feature_time_s": prep["t_feat"],
             "fold_epochs_run": int(sum(f["epochs_run"] for f in res.folds)),
             "load_average_at_end": list(os.getloadavg()),
@@ -496,6 +511,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         schedule=args.schedule,
         branch_dropout=args.branch_dropout,
         final_refit=args.final_refit,
+        readout=args.readout,
+        readout_lambda=args.readout_lambda,
         wheel_leg=args.wheel_leg,
         limit=args.limit,
         max_segment=args.max_segment,
@@ -631,6 +648,16 @@ def register(sub: Any) -> None:
         "--no-strapdown",
         action="store_true",
         help="segment statistics without the strapdown velocity block (the layout before it; default: with it)",
+    )
+    t.add_argument(
+        "--readout",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="blend a mode-gated linear readout of the statistics into the shipped nets, per mode and parameter "
+        "by weights chosen on the validation folds (default: on; --no-readout: the CNN alone)",
+    )
+    t.add_argument(
+        "--readout-lambda", type=float, default=None, help="the readout's ridge penalty (default: READOUT_LAMBDA, 0.1)"
     )
     t.add_argument("--wheel-leg", default=None, help="wheel-leg TOML whose sensor noise the augmentation uses")
     t.add_argument("--limit", type=int, default=None, help="train on a random subset of this many impacts")

@@ -12,6 +12,9 @@ columns, ``n_stats_cols`` columns of segment-level statistics per row (the stead
 torque / rate levels the detail coefficients do not hold); a third sub-pipeline standardises
 them (mean/std buffers set from the training rows, saved with the weights) and passes them
 through two fully connected layers; its output joins the two branches' before the last layer.
+With ``readout_modes`` > 0 a mode-gated linear readout of the same standardised statistics
+(:class:`~monitor.contact.readout.ModeReadout`, fitted in closed form after training) is
+blended into the output per mode and parameter.
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ import math
 
 import torch
 from torch import nn
+
+from monitor.contact.readout import ModeReadout
 
 __all__ = ["map_side", "ConvBlock", "TwoBranchCNN", "Ref27Net", "REF27_INPUTS"]
 
@@ -81,9 +86,12 @@ class _StatsBranch(nn.Module):
     mean: torch.Tensor
     std: torch.Tensor
 
+    def standardise(self, s: torch.Tensor) -> torch.Tensor:
+        """(B, 12, K) statistics -> (B, 12 K) standardised (the input of the layers and of the readout)."""
+        return (s.reshape(s.shape[0], -1) - self.mean) / self.std.clamp_min(1e-9)
+
     def forward(self, s: torch.Tensor) -> torch.Tensor:
-        z = (s.reshape(s.shape[0], -1) - self.mean) / self.std.clamp_min(1e-9)
-        out: torch.Tensor = self.net(z)
+        out: torch.Tensor = self.net(self.standardise(s))
         return out
 
 
@@ -91,7 +99,10 @@ class TwoBranchCNN(nn.Module):
     """Input (B, 12, N + n_stats_cols) -> output (B, 3) = standardised (H, D1, D2).
 
     ``n_features`` is N, the DWT detail columns (it sets the map side S); ``n_stats_cols``
-    (default 0: the paper's network exactly) adds the statistics sub-pipeline.
+    (default 0: the paper's network exactly) adds the statistics sub-pipeline;
+    ``readout_modes`` (default 0: none; needs the statistics) adds the mode-gated linear
+    readout for that many motion modes (its buffers are zero, i.e. the CNN alone, until
+    :meth:`~monitor.contact.readout.ModeReadout.set_fit`).
     """
 
     def __init__(
@@ -101,12 +112,15 @@ class TwoBranchCNN(nn.Module):
         n_stats_cols: int = 0,
         stats_hidden: int = 64,
         branch_dropout: float = 0.0,
+        readout_modes: int = 0,
     ) -> None:
         super().__init__()
         if not 0.0 <= branch_dropout < 1.0:
             raise ValueError(f"branch_dropout must be in [0, 1), got {branch_dropout}")
         if n_stats_cols < 0:
             raise ValueError(f"n_stats_cols must be >= 0, got {n_stats_cols}")
+        if readout_modes < 0 or (readout_modes and not n_stats_cols):
+            raise ValueError(f"readout_modes must be >= 0 and needs n_stats_cols > 0, got {readout_modes}")
         self.n_features = int(n_features)
         self.hidden = int(hidden)
         self.n_stats_cols = int(n_stats_cols)
@@ -120,6 +134,10 @@ class TwoBranchCNN(nn.Module):
         # dropout on the two conv branches' outputs while training (regularisation; no weights)
         self.branch_dropout = nn.Dropout(branch_dropout)
         self.head = nn.Linear(2 * hidden + self.stats_hidden, 3)
+        self.readout_modes = int(readout_modes)
+        self.readout: ModeReadout | None = (
+            ModeReadout(12 * self.n_stats_cols, self.readout_modes) if self.readout_modes else None
+        )
 
     @property
     def input_width(self) -> int:
@@ -138,9 +156,13 @@ class TwoBranchCNN(nn.Module):
             raise ValueError(f"expected input (B, 12, {self.input_width}), got {tuple(x.shape)}")
         n = self.n_features
         parts = [self.branch_dropout(torch.cat([self.ft_branch(x[:, :6, :n]), self.imu_branch(x[:, 6:, :n])], dim=1))]
+        z = None
         if self.stats_branch is not None:
-            parts.append(self.stats_branch(x[:, :, n:]))
+            z = self.stats_branch.standardise(x[:, :, n:])
+            parts.append(self.stats_branch.net(z))
         out: torch.Tensor = self.head(torch.cat(parts, dim=1))
+        if self.readout is not None and z is not None:
+            out = self.readout(z, out)
         return out
 
 

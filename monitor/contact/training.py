@@ -7,7 +7,10 @@ augmentation; folds optionally in parallel worker processes); the fold with the 
 validation loss is the model kept, unless a final refit is asked for (``final_refit``): then
 one more network is trained on the whole 80 % for the median of the folds' best epochs
 (same schedule, no validation rows, no early stopping) and that one is kept; the 20 % test
-split is scored by ``slipmon contact evaluate``. Loss: Eq. (4), the summed squared error of H, D1, D2
+split is scored by ``slipmon contact evaluate``. Optionally (``readout``) a mode-gated linear readout
+of the statistics (:mod:`monitor.contact.readout`) is fitted in closed form after the folds and
+blended into the kept network per mode and parameter, by weights chosen on the folds' validation
+rows. Loss: Eq. (4), the summed squared error of H, D1, D2
 (computed in millimetres; same minimiser as in metres). Deterministic for a seed on one thread count.
 """
 
@@ -32,6 +35,7 @@ from monitor.contact.features import (
     tare_window,
 )
 from monitor.contact.model import Ref27Net, TwoBranchCNN
+from monitor.contact.readout import ALPHA_CHOICES, LDA_SHRINKAGE, READOUT_LAMBDA, choose_alpha, fit_readout
 
 __all__ = [
     "FeatureSet",
@@ -201,6 +205,7 @@ class TrainResult:
     history: list[list[float]] = field(default_factory=list)
     refit: dict[str, Any] | None = None  # the final refit's record; ``net`` is then the refit
     fold_best_net: torch.nn.Module | None = None  # the best fold's network (``net`` without a refit)
+    readout: dict[str, Any] | None = None  # the readout's record (lambda, chosen alpha, validation figures)
 
 
 def _fit(
@@ -381,6 +386,8 @@ def plan_cnn(
     branch_dropout: float = 0.0,
     final_refit: bool = False,
     modes: Sequence[str] | None = None,
+    readout: bool = False,
+    readout_lambda: float = READOUT_LAMBDA,
 ) -> CnnPlan:
     """The k-fold jobs training the two-branch CNN on ``x`` (n, 12, N) -> ``y_m`` (n, 3) [m].
 
@@ -407,6 +414,15 @@ def plan_cnn(
     the folds' early stopping chose; no validation rows, so no early stopping) and keep it
     as :attr:`TrainResult.net`; the best fold's network stays in ``fold_best_net``.
     Normalisation (input scale, statistics, targets) is from all rows either way.
+
+    ``readout`` (needs ``modes`` and ``n_stats_cols`` > 0, and all folds): after the folds,
+    the mode-gated linear readout (:func:`~monitor.contact.readout.fit_readout`, ridge penalty
+    ``readout_lambda``) is fitted on each fold's training rows and blended with that fold's
+    network on its validation rows for each weight of
+    :data:`~monitor.contact.readout.ALPHA_CHOICES`; the weight per mode and parameter with the
+    best mean validation fraction within 1 mm (:func:`~monitor.contact.readout.choose_alpha`) is
+    kept, and the kept networks get the readout fitted on their own training rows (the refit:
+    all rows). The record is :attr:`TrainResult.readout`.
     """
     if loss not in ("std", "mm"):
         raise ValueError(f"loss must be 'std' or 'mm', got {loss!r}")
@@ -428,6 +444,8 @@ def plan_cnn(
     if modes is not None and len(modes) != x.shape[0]:
         raise ValueError(f"modes: expected {x.shape[0]} entries, got {len(modes)}")
     mode_arr = None if modes is None else np.asarray(modes)
+    if readout and (mode_arr is None or not n_stats_cols or only_folds is not None or folds < 2):
+        raise ValueError("readout needs modes, n_stats_cols > 0, folds >= 2 and all folds")
     common = {
         "n_features": int(n_det),
         "n_stats_cols": int(n_stats_cols),
@@ -495,6 +513,19 @@ def plan_cnn(
         val_modes = None if mode_arr is None else [mode_arr[splits[k][1]] for k in fold_ids]
         res = _finish_cnn(jobs, outs, common, scale, loss, val_modes)
         res.fold_best_net = res.net
+        alpha = None
+        if readout and mode_arr is not None:
+            alpha, res.readout = _choose_readout(splits, outs, xt, y_mm, mode_arr, common, readout_lambda)
+            res.fold_best_net = res.net = _with_readout(
+                res.net,
+                xt[splits[res.best_fold][0]],
+                y_mm[splits[res.best_fold][0]],
+                mode_arr[splits[res.best_fold][0]],
+                common,
+                readout_lambda,
+                alpha,
+                res.readout["modes"],
+            )
         if refit_out is not None:
             job = refit(outs)
             if job is None:
@@ -504,6 +535,8 @@ def plan_cnn(
             net.load_state_dict(state)
             net.eval()
             res.net = net
+            if alpha is not None and mode_arr is not None and res.readout is not None:
+                res.net = _with_readout(net, xt, y_mm, mode_arr, common, readout_lambda, alpha, res.readout["modes"])
             res.refit = {
                 "epochs": int(job["stop_after"]),
                 "schedule_epochs": int(job["epochs"]),
@@ -516,6 +549,99 @@ def plan_cnn(
         return res
 
     return CnnPlan(jobs=jobs, finish=finish, refit=refit)
+
+
+def _stats_z(xt: torch.Tensor, common: dict[str, Any]) -> NDArray[np.float64]:
+    """The standardised statistics (n, 12 K) of scaled rows, as the network's statistics branch computes them."""
+    n_det = int(common["n_features"])
+    s = xt[:, :, n_det:].reshape(xt.shape[0], -1).double()
+    mean = common["stats_mean"].double()
+    std = common["stats_std"].double().clamp_min(1e-6).clamp_min(1e-9)
+    z: NDArray[np.float64] = ((s - mean) / std).numpy()
+    return z
+
+
+def _readout_predict(fit: Any, z: NDArray[np.float64], y_cnn: NDArray[np.float64], alpha: Any) -> NDArray[np.float64]:
+    """The readout's blend (numpy float64; the same formula as ModeReadout.forward)."""
+    logits = z @ fit.lda_w.T + fit.lda_b
+    p = np.exp(logits - logits.max(axis=1, keepdims=True))
+    p /= p.sum(axis=1, keepdims=True)
+    ridge = np.einsum("bd,mdk->bmk", z, fit.ridge_w) + fit.ridge_b
+    w = p[:, :, None] * np.asarray(alpha, dtype=float)[None]
+    out: NDArray[np.float64] = y_cnn + (w * (ridge - y_cnn[:, None, :])).sum(axis=1)
+    return out
+
+
+def _choose_readout(
+    splits: list[tuple[NDArray[np.int64], NDArray[np.int64]]],
+    outs: list[Any],
+    xt: torch.Tensor,
+    y_mm: torch.Tensor,
+    mode_arr: NDArray[Any],
+    common: dict[str, Any],
+    lam: float,
+) -> tuple[NDArray[np.float64], dict[str, Any]]:
+    """Blend weights per mode and parameter from the folds' validation rows, and their record."""
+    names = tuple(sorted(set(mode_arr.tolist())))
+    z_all = _stats_z(xt, common)
+    y_all = y_mm.double().numpy()
+    n_a, n_m = len(ALPHA_CHOICES), len(names)
+    within = np.zeros((len(splits), n_a, n_m, 3))
+    mae = np.zeros_like(within)
+    gate = []
+    for k, ((tr, va), out) in enumerate(zip(splits, outs, strict=True)):
+        fit = fit_readout(z_all[tr], y_all[tr], mode_arr[tr], lam=lam, shrinkage=LDA_SHRINKAGE, mode_names=names)
+        y_cnn = y_all[va] + np.asarray(out[4], dtype=np.float64)  # the fold's signed residuals
+        logits = z_all[va] @ fit.lda_w.T + fit.lda_b
+        gate.append(float(np.mean(np.asarray(names)[np.argmax(logits, axis=1)] == mode_arr[va])))
+        for ia, a in enumerate(ALPHA_CHOICES):
+            err = np.abs(_readout_predict(fit, z_all[va], y_cnn, np.full((n_m, 3), a)) - y_all[va])
+            for im, m in enumerate(names):
+                rows = mode_arr[va] == m
+                within[k, ia, im] = np.mean(err[rows] <= 1.0, axis=0) if rows.any() else np.nan
+                mae[k, ia, im] = err[rows].mean(axis=0) if rows.any() else np.nan
+    w_mean, e_mean = np.nanmean(within, axis=0), np.nanmean(mae, axis=0)
+    alpha = choose_alpha(w_mean, e_mean)
+    chosen = np.array([[w_mean[ALPHA_CHOICES.index(float(alpha[m, j])), m, j] for j in range(3)] for m in range(n_m)])
+    record = {
+        "modes": list(names),
+        "lambda": float(lam),
+        "lda_shrinkage": float(LDA_SHRINKAGE),
+        "alpha_choices": list(ALPHA_CHOICES),
+        "alpha": {m: alpha[i].tolist() for i, m in enumerate(names)},
+        "val_within_1mm_by_alpha": {
+            str(a): {m: w_mean[ia, i].tolist() for i, m in enumerate(names)} for ia, a in enumerate(ALPHA_CHOICES)
+        },
+        "val_mae_mm_by_alpha": {
+            str(a): {m: e_mean[ia, i].tolist() for i, m in enumerate(names)} for ia, a in enumerate(ALPHA_CHOICES)
+        },
+        "val_within_1mm_chosen": {m: chosen[i].tolist() for i, m in enumerate(names)},
+        "val_gate_accuracy": gate,
+    }
+    return alpha, record
+
+
+def _with_readout(
+    net: torch.nn.Module,
+    xt: torch.Tensor,
+    y_mm: torch.Tensor,
+    modes: NDArray[Any],
+    common: dict[str, Any],
+    lam: float,
+    alpha: NDArray[np.float64],
+    names: Sequence[str],
+) -> TwoBranchCNN:
+    """A copy of ``net`` with the readout fitted on these (training) rows and the blend weights."""
+    fit = fit_readout(
+        _stats_z(xt, common), y_mm.double().numpy(), modes, lam=lam, shrinkage=LDA_SHRINKAGE, mode_names=names
+    )
+    out = _make_cnn(common, readout_modes=len(names))
+    out.load_state_dict(net.state_dict(), strict=False)
+    if out.readout is None:  # pragma: no cover - readout_modes > 0 builds it
+        raise RuntimeError("no readout module")
+    out.readout.set_fit(fit, alpha, common["t_mean"], common["t_std"])
+    out.eval()
+    return out
 
 
 def _finish_cnn(
@@ -539,12 +665,13 @@ def _finish_cnn(
             "loss": loss,
             "best_epoch": ep,
             "epochs_run": len(hist),
-            "val_within_1mm": [float(np.mean(err[:, j] <= 1.0)) for j in range(3)],
+            "val_within_1mm": [float(np.mean(np.abs(err[:, j]) <= 1.0)) for j in range(3)],
         }
         if val_modes is not None:
             vm = val_modes[i_job]
             rec["val_within_1mm_by_mode"] = {
-                str(m): [float(np.mean(err[vm == m, j] <= 1.0)) for j in range(3)] for m in sorted(set(vm.tolist()))
+                str(m): [float(np.mean(np.abs(err[vm == m, j]) <= 1.0)) for j in range(3)]
+                for m in sorted(set(vm.tolist()))
             }
             rec["val_rows_by_mode"] = {str(m): int(np.sum(vm == m)) for m in sorted(set(vm.tolist()))}
         records.append(rec)
@@ -568,13 +695,14 @@ def _finish_cnn(
     return res
 
 
-def _make_cnn(job: dict[str, Any]) -> TwoBranchCNN:
+def _make_cnn(job: dict[str, Any], readout_modes: int = 0) -> TwoBranchCNN:
     net = TwoBranchCNN(
         int(job["n_features"]),
         hidden=int(job["hidden"]),
         n_stats_cols=int(job.get("n_stats_cols", 0)),
         stats_hidden=int(job.get("stats_hidden", 64)),
         branch_dropout=float(job.get("branch_dropout", 0.0)),
+        readout_modes=readout_modes,
     )
     if net.n_stats_cols:
         net.set_stats_normalisation(job["stats_mean"], job["stats_std"])
@@ -584,7 +712,11 @@ def _make_cnn(job: dict[str, Any]) -> TwoBranchCNN:
 def _cnn_fold(
     job: dict[str, Any], progress: bool = False
 ) -> tuple[dict[str, torch.Tensor], float, int, list[float], Any]:
-    """Train one cross-validation fold (a top-level function, so that worker processes can run it)."""
+    """Train one cross-validation fold (a top-level function, so that worker processes can run it).
+
+    Returns the best state, its validation loss, epoch, the loss history and the signed
+    validation residuals (prediction - truth, mm; (0, 3) without validation rows).
+    """
     torch.set_num_threads(int(job["threads"]))
     torch.manual_seed(int(job["seed"]))
     net: torch.nn.Module = _make_cnn(job)
@@ -613,7 +745,7 @@ def _cnn_fold(
     if job["x_va"].shape[0] == 0:
         return net.state_dict(), val, ep, hist, np.zeros((0, 3), np.float32)
     with torch.no_grad():
-        err = (net(job["x_va"]) * job["t_std"] + job["t_mean"] - job["y_va"]).abs().numpy()
+        err = (net(job["x_va"]) * job["t_std"] + job["t_mean"] - job["y_va"]).numpy()
     return net.state_dict(), val, ep, hist, err
 
 
