@@ -30,6 +30,7 @@ from monitor.evaluate.scoring import (
     score_flags,
 )
 from monitor.logs.io import LogError, LogReader, ReadStats, decode_payload
+from monitor.logs.schemas import sensor_channel
 from monitor.messages import DriveCommand, ImuSample, MessageError, WheelStates
 from monitor.status import Level
 
@@ -134,7 +135,10 @@ def _topic_kind(topic: str) -> int:
         return _LAZY
     if topic.startswith("truth/"):
         return _TRUTH
-    return {"wheels": _WHEELS, "imu": _IMU, "cmd": _CMD}.get(topic.rsplit("/", 1)[-1], _OTHER)
+    ch = sensor_channel(topic)   # exact channels: a wheel-leg's IMU is not the body IMU
+    if ch is None:
+        return _OTHER
+    return {"wheels": _WHEELS, "imu": _IMU, "cmd": _CMD}.get(ch[1], _OTHER)
 
 
 def _decoded(

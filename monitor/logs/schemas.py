@@ -8,9 +8,12 @@ Studio and any JSON-Schema validator can read the log without this package.
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
-__all__ = ["SCHEMAS", "SCHEMA_NAMES", "TOPIC_SCHEMA", "GENERIC_SCHEMA", "schema_for_topic", "SCHEMA_VERSION"]
+__all__ = [
+    "SCHEMAS", "SCHEMA_NAMES", "TOPIC_SCHEMA", "GENERIC_SCHEMA", "schema_for_topic", "sensor_channel", "SCHEMA_VERSION",
+]
 
 SCHEMA_VERSION = 1
 
@@ -146,12 +149,38 @@ TOPIC_SCHEMA: dict[str, str] = {
 }
 
 
+_LEG_TOPIC = re.compile(r"^(?P<prefix>.+)/leg/(?P<leg>[^/]+)/(?P<what>ft|imu)$")
+_BODY_TOPIC = re.compile(r"^(?P<prefix>.+)/(?P<what>wheels|imu|cmd)$")
+
+
+def sensor_channel(topic: str) -> tuple[str, str] | None:
+    """``(prefix, channel under the prefix)`` of a sensor topic, else None.
+
+    Channels: ``wheels``, ``imu``, ``cmd`` (the rover body's) and ``leg/<leg>/ft|imu`` (a
+    wheel-leg's), matched exactly: a wheel-leg's IMU is never the body IMU. Ground truth
+    (``truth/...``) and the daemon's own outputs (``.../slipmon/...``) are not sensor channels.
+
+    >>> sensor_channel("fleet/r2/imu"), sensor_channel("rover/leg/leg0/imu"), sensor_channel("rover/slipmon/aws")
+    (('fleet/r2', 'imu'), ('rover', 'leg/leg0/imu'), None)
+    """
+    if topic.startswith("truth/") or "/slipmon/" in f"/{topic}/":
+        return None
+    m = _LEG_TOPIC.match(topic)
+    if m:
+        return m["prefix"], f"leg/{m['leg']}/{m['what']}"
+    m = _BODY_TOPIC.match(topic)
+    if m and not re.search(r"(^|/)leg/[^/]+$", m["prefix"]):
+        return m["prefix"], m["what"]
+    return None
+
+
 def schema_for_topic(topic: str) -> str:
-    """Schema name of a channel: exact topic, else by its last key segment (``<prefix>/wheels``)."""
+    """Schema name of a channel: exact topic, else a body sensor channel under any prefix
+    (``<prefix>/wheels``, ``imu``, ``cmd``: :func:`sensor_channel`); ValueError for the rest
+    (a wheel-leg's channels, the daemon's outputs: written with :data:`GENERIC_SCHEMA`)."""
     if topic in TOPIC_SCHEMA:
         return TOPIC_SCHEMA[topic]
-    tail = topic.rsplit("/", 1)[-1]
-    for t, s in TOPIC_SCHEMA.items():
-        if t.startswith("rover/") and t.endswith("/" + tail):
-            return s
+    ch = sensor_channel(topic)
+    if ch is not None and "/" not in ch[1]:
+        return TOPIC_SCHEMA["rover/" + ch[1]]
     raise ValueError(f"no schema for channel {topic!r}; known: {', '.join(TOPIC_SCHEMA)}")

@@ -13,7 +13,6 @@ import heapq
 import json
 import logging
 import math
-import re
 import signal
 import sys
 import threading
@@ -22,6 +21,7 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from monitor.logs.schemas import sensor_channel
 from monitor.service.config import DaemonConfig, Keys, ZenohSettings, check_prefix
 from monitor.service.daemon import Daemon
 from monitor.service.transport import (
@@ -276,26 +276,10 @@ def record(settings: ZenohSettings, keys: Iterable[str], out: str | Path, stop: 
     return counts
 
 
-_LEG_TOPIC = re.compile(r"^(?P<prefix>.+)/leg/(?P<leg>[^/]+)/(?P<what>ft|imu)$")
-_BODY_TOPIC = re.compile(r"^(?P<prefix>.+)/(?P<what>wheels|imu|cmd)$")
-
-
 def _sensor_channel(topic: str) -> tuple[str, str] | None:
-    """``(log prefix, channel under the prefix)`` of a sensor topic, else None.
-
-    Channels: ``wheels``, ``imu``, ``cmd`` and ``leg/<leg>/ft|imu``, matched exactly (a
-    wheel-leg IMU is never the body IMU); ground truth and the daemon's own outputs
-    (``.../slipmon/...``) are not sensor channels.
-    """
-    if topic.startswith("truth/") or "/slipmon/" in f"/{topic}/":
-        return None
-    m = _LEG_TOPIC.match(topic)
-    if m:
-        return m["prefix"], f"leg/{m['leg']}/{m['what']}"
-    m = _BODY_TOPIC.match(topic)
-    if m and not re.search(r"(^|/)leg/[^/]+$", m["prefix"]):
-        return m["prefix"], m["what"]
-    return None
+    """``(log prefix, channel under the prefix)`` of a sensor topic, else None
+    (:func:`monitor.logs.schemas.sensor_channel`: exact channels, never a leg IMU as the body's)."""
+    return sensor_channel(topic)
 
 
 def replay(settings: ZenohSettings, log_path: str | Path, prefix: str = "rover", rate: float = 1.0,
