@@ -116,3 +116,32 @@ def test_train_evaluate_oracle_cli_end_to_end(tmp_path, capsys) -> None:
     assert json.loads(capsys.readouterr().out)["scored"] == "validation fold 1 of the 80 %"
     assert main(["contact", "oracle", str(tmp_path), "--speed-only"]) == 0
     assert "strapdown V-hat" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("argv", "match"), [
+    (["train", "DATA", "-o", "OUT", "--threads", "0"], "--threads: must be >= 1"),
+    (["train", "DATA", "-o", "OUT", "--epochs", "-1"], "--epochs: must be >= 1"),
+    (["train", "DATA", "-o", "OUT", "--batch", "0"], "--batch: must be >= 1"),
+    (["train", "DATA", "-o", "OUT", "--folds", "1"], ">= 2 folds"),
+    (["train", "DATA", "-o", "OUT", "--branch-dropout", "1"], r"\[0, 1\)"),
+    (["train", "DATA", "-o", "OUT", "--lr", "nan"], "finite"),
+    (["evaluate", "MODEL", "DATA", "--threads", "-1"], "--threads: must be >= 1"),
+    (["evaluate", "MODEL", "DATA", "--pre-contact-s", "-1"], "--pre-contact-s: must be > 0"),
+    (["oracle", "DATA", "--fold", "-1"], "--fold: must be >= 0"),
+])
+def test_contact_options_refused_before_any_work(argv, match, capsys) -> None:
+    with pytest.raises(SystemExit) as e:
+        main(["contact", *argv])
+    assert e.value.code == 2
+    import re
+
+    assert re.search(match, capsys.readouterr().err)
+
+
+def test_predict_refuses_a_negative_impact_index(tmp_path, capsys) -> None:
+    from monitor.sim.impacts import ImpactSpec, save_dataset, simulate_impacts
+
+    imp = simulate_impacts([ImpactSpec("locked_wheel", "desert_sand", 0.0, 0.0, 0.1, 35.0)], seed=2)
+    save_dataset(tmp_path / "one.npz", imp)
+    assert main(["contact", "predict", str(shipped_model_dir()), f"{tmp_path / 'one.npz'}:-1"]) == 2
+    assert "index -1 out of range" in capsys.readouterr().err

@@ -127,6 +127,24 @@ def test_streaming_segmenter_matches_batch() -> None:
     assert seg.dropped == 1
 
 
+
+def test_streaming_segmenter_imu_buffer_is_bounded_when_the_ft_stream_stops() -> None:
+    seg = StreamingSegmenter(threshold_n=2.0)
+    for k in range(20):
+        seg.push_ft(k / 200.0, np.zeros(6))
+    for k in range(40_000):                      # 100 s of IMU at 400 Hz, no F/T
+        seg.push_imu(0.1 + k / 400.0, np.zeros(6))
+    assert len(seg._imu) <= int(seg.pre_s * 400) + 1
+    # in contact the cap is the longest impact an emit can use
+    seg2 = StreamingSegmenter(threshold_n=2.0, max_impact_s=1.0)
+    for k in range(20):
+        seg2.push_ft(k / 200.0, np.zeros(6))
+    seg2.push_ft(0.1, np.array([0.0, 0.0, 10.0, 0.0, 0.0, 0.0]))   # contact
+    assert seg2._in_contact
+    for k in range(4_000):
+        seg2.push_imu(0.1 + k / 400.0, np.zeros(6))
+    assert len(seg2._imu) <= int((1.0 + seg2.pre_s + seg2.post_s) * 400) + 1
+
 def test_segment_stats_closed_form() -> None:
     from monitor.contact.features import (
         SEGMENT_STATS_COLS,

@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from monitor.argtypes import nonneg_float, nonneg_int, positive_float, positive_int
+
 __all__ = ["register", "train_models", "evaluate_models"]
 
 _DATASET_FILES = {"normal": "nm.npz", "millet": "em.npz"}
@@ -455,12 +457,27 @@ def _print_report(rep: dict[str, Any]) -> None:
                 )
 
 
+def _folds(text: str) -> int:
+    n = positive_int(text)
+    if n < 2:
+        raise argparse.ArgumentTypeError(f"cross-validation needs >= 2 folds, got {n}")
+    return n
+
+
+def _dropout(text: str) -> float:
+    p = nonneg_float(text)
+    if p >= 1.0:
+        raise argparse.ArgumentTypeError(f"a dropout probability is in [0, 1), got {p:g}")
+    return p
+
+
 def _load_impact(spec: str) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
     import numpy as np
 
     from monitor.sim.impacts import load_dataset
 
-    path, _, index = spec.rpartition(":") if ":" in spec and spec.rsplit(":", 1)[1].isdigit() else (spec, "", "")
+    tail = spec.rsplit(":", 1)[1] if ":" in spec else ""
+    path, _, index = spec.rpartition(":") if tail.lstrip("-").isdigit() else (spec, "", "")
     p = Path(path)
     if index:
         ds = load_dataset(p)
@@ -606,17 +623,19 @@ def register(sub: Any) -> None:
     t.add_argument("-o", "--output", required=True, help="model directory to write")
     t.add_argument("--nets", nargs="+", default=["normal", "millet"], choices=["normal", "millet"])
     t.add_argument(
-        "--epochs", type=int, default=60, help="epochs per fold (the cosine schedule spans them; 40 before 2026-12-13)"
+        "--epochs", type=positive_int, default=60,
+        help="epochs per fold (the cosine schedule spans them; 40 before 2026-12-13)",
     )
-    t.add_argument("--patience", type=int, default=10, help="early stopping: epochs without a better val loss")
-    t.add_argument("--folds", type=int, default=5)
+    t.add_argument("--patience", type=positive_int, default=10, help="early stopping: epochs without a better val loss")
+    t.add_argument("--folds", type=_folds, default=5, help="cross-validation folds (>= 2)")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--threads", type=int, default=1, help="torch threads per training process")
+    t.add_argument("--threads", type=positive_int, default=1, help="torch threads per training process")
     t.add_argument(
-        "--workers", type=int, default=2, help="processes training cross-validation folds in parallel (1: in-process)"
+        "--workers", type=positive_int, default=2,
+        help="processes training cross-validation folds in parallel (1: in-process)",
     )
-    t.add_argument("--batch", type=int, default=32, help="mini-batch size")
-    t.add_argument("--lr", type=float, default=2e-3, help="AdamW learning rate (start of the schedule)")
+    t.add_argument("--batch", type=positive_int, default=32, help="mini-batch size")
+    t.add_argument("--lr", type=positive_float, default=2e-3, help="AdamW learning rate (start of the schedule)")
     t.add_argument(
         "--schedule",
         default="cosine",
@@ -624,9 +643,9 @@ def register(sub: Any) -> None:
         help="learning-rate schedule: cosine annealing to 0 over --epochs (default) or constant",
     )
     t.add_argument(
-        "--branch-dropout", type=float, default=0.8, help="dropout on the two conv branches' outputs while training"
+        "--branch-dropout", type=_dropout, default=0.8, help="dropout on the two conv branches' outputs while training"
     )
-    t.add_argument("--weight-decay", type=float, default=1e-2, help="AdamW weight decay")
+    t.add_argument("--weight-decay", type=nonneg_float, default=1e-2, help="AdamW weight decay")
     t.add_argument(
         "--final-refit",
         action=argparse.BooleanOptionalAction,
@@ -657,11 +676,13 @@ def register(sub: Any) -> None:
         "by weights chosen on the validation folds (default: on; --no-readout: the CNN alone)",
     )
     t.add_argument(
-        "--readout-lambda", type=float, default=None, help="the readout's ridge penalty (default: READOUT_LAMBDA, 0.1)"
+        "--readout-lambda", type=positive_float, default=None,
+        help="the readout's ridge penalty (default: READOUT_LAMBDA, 0.1)",
     )
     t.add_argument("--wheel-leg", default=None, help="wheel-leg TOML whose sensor noise the augmentation uses")
-    t.add_argument("--limit", type=int, default=None, help="train on a random subset of this many impacts")
-    t.add_argument("--max-segment", type=int, default=320, help="longest segment before block averaging [samples]")
+    t.add_argument("--limit", type=positive_int, default=None, help="train on a random subset of this many impacts")
+    t.add_argument("--max-segment", type=positive_int, default=320,
+                   help="longest segment before block averaging [samples]")
     t.add_argument(
         "--loss",
         default="std",
@@ -675,10 +696,10 @@ def register(sub: Any) -> None:
     e.add_argument("model", help="model directory (e.g. monitor/data/contact)")
     e.add_argument("data", help="dataset directory or one of its .npz files")
     e.add_argument("--json", action="store_true")
-    e.add_argument("--threads", type=int, default=2)
+    e.add_argument("--threads", type=positive_int, default=2)
     e.add_argument(
         "--pre-contact-s",
-        type=float,
+        type=positive_float,
         default=None,
         help="score each record cut to start this long before contact, as a live stream delivers it (e.g. 0.2)",
     )
@@ -694,12 +715,12 @@ def register(sub: Any) -> None:
     o = cs.add_parser("oracle", help="information limit: an MLP on the control variables (oracle) / segment statistics")
     o.add_argument("data", help="dataset directory (nm.npz) or an impact dataset .npz")
     o.add_argument("--seed", type=int, default=0)
-    o.add_argument("--epochs", type=int, default=1500)
-    o.add_argument("--threads", type=int, default=1)
+    o.add_argument("--epochs", type=positive_int, default=1500)
+    o.add_argument("--threads", type=positive_int, default=1)
     o.add_argument("--json", action="store_true")
     o.add_argument(
         "--fold",
-        type=int,
+        type=nonneg_int,
         default=None,
         help="score on this cross-validation fold's validation rows (0-4) instead of the test split",
     )

@@ -750,6 +750,11 @@ class StreamingSegmenter:
         if self._imu and t_s <= self._imu[-1][0]:
             raise ValueError(f"IMU time stamps must increase ({t_s} after {self._imu[-1][0]})")
         self._imu.append((float(t_s), s))
+        # bounded even when the F/T stream stops: idle, only the pre-contact window is kept
+        # (as push_ft keeps it); in contact, at most the longest impact an emit can use
+        keep_s = self.pre_s if not self._in_contact else self.max_impact_s + self.pre_s + self.post_s
+        while self._imu and self._imu[0][0] < t_s - keep_s:
+            self._imu.popleft()
 
     def _reset(self, t_s: float) -> None:
         self._in_contact = False
