@@ -7,6 +7,11 @@ validates everything (types, finiteness, array lengths) and raises
 
 Units: SI, angles in radians, times in seconds (``stamp_s``: sensor time, a float on
 the rover clock).
+
+Besides being finite, every number must lie within a physically plausible magnitude
+(:data:`LIMITS`): generous enough for any rover, tight enough that a sentinel such as
+``1e308`` (DBL_MAX) or ``1e300`` is a rejected message, not an overflow to ``inf`` inside
+an estimator.
 """
 
 from __future__ import annotations
@@ -21,10 +26,12 @@ import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "LIMITS",
     "MessageError",
     "WheelStates",
     "ImuSample",
     "DriveCommand",
+    "leg_sample_from_dict",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -34,6 +41,29 @@ class MessageError(ValueError):
     """A message is malformed: the text names the field."""
 
 
+# Largest plausible magnitude of each field (SI units). Far above any rover's sensors (an
+# IMU gyro saturates near 35 rad/s, a 2000 g accelerometer at 2e4 m/s^2 is the extreme), far
+# below the magnitudes whose products overflow a float64.
+LIMITS: dict[str, float] = {
+    "stamp_s": 1e10,          # s: Unix time (1.7e9 now) or time since boot; ns fit in uint64
+    "rate_rad_s": 1e3,        # wheel rate: ~9500 rpm
+    "counts": 2.0 ** 53,      # cumulative encoder counts: integers exact in a float64
+    "steer_rad": 2 * math.pi,  # steering angle: one turn either way
+    "current_a": 1e4,         # motor current
+    "gyro_rad_s": 1e3,        # body rates
+    "accel_m_s2": 1e5,        # specific force (~10^4 g)
+    "speed_m_s": 1e2,         # commanded speed
+    "turn_rate_rad_s": 1e3,   # commanded turn rate
+    "force_n": 1e6,           # wheel-leg F/T sensor
+    "torque_nm": 1e5,
+}
+
+
+def _too_large(name: str) -> MessageError:
+    key = name.rsplit(".", 1)[-1]
+    return MessageError(f"{name}: magnitude above the plausible limit {LIMITS[key]:g}")
+
+
 def _stamp(d: Mapping[str, Any], what: str) -> float:
     v = d.get("stamp_s")
     try:
@@ -41,6 +71,8 @@ def _stamp(d: Mapping[str, Any], what: str) -> float:
             raise OverflowError
     except OverflowError:  # also an int too large for a float
         raise MessageError(f"{what}.stamp_s: expected a finite time >= 0 s, got {v!r}") from None
+    if v > LIMITS["stamp_s"]:
+        raise _too_large(f"{what}.stamp_s")
     return float(v)
 
 
@@ -69,6 +101,7 @@ def _vector(d: Mapping[str, Any], key: str, what: str, n: int, *, optional: bool
         raise MessageError(f"{what}.{key}: number out of range") from None
     if not np.all(np.isfinite(a)):
         raise MessageError(f"{what}.{key}: non-finite value (NaN or inf)")
+    _bounded(a, f"{what}.{key}")
     return a
 
 
@@ -83,12 +116,22 @@ def _scalar(d: Mapping[str, Any], key: str, what: str, *, optional: bool = False
             raise OverflowError
     except OverflowError:  # also an int too large for a float
         raise MessageError(f"{what}.{key}: expected a finite number, got {v!r}") from None
+    if key in LIMITS and abs(v) > LIMITS[key]:
+        raise _too_large(f"{what}.{key}")
     return float(v)
 
 
 def _finite(a: FloatArray | None, name: str) -> None:
     if a is not None and not np.all(np.isfinite(a)):
         raise MessageError(f"{name}: non-finite value (NaN or inf)")
+    if a is not None:
+        _bounded(a, name)
+
+
+def _bounded(a: FloatArray, name: str) -> None:
+    """Raise unless every |value| is within the field's plausible limit (``a`` is finite)."""
+    if a.size and float(np.max(np.abs(a))) > LIMITS[name.rsplit(".", 1)[-1]]:
+        raise _too_large(name)
 
 
 # ---------------------------------------------------------------- fast decoding
@@ -121,29 +164,32 @@ def _remember_ids(ids: tuple[str, ...]) -> None:
     _VALID_IDS[ids] = ids
 
 
-def _fast_vector(v: Any, n: int) -> Any:
-    """ndarray for a list of ``n`` finite floats; ``_ABSENT`` for None; None when not sure."""
+def _fast_vector(v: Any, n: int, limit: float) -> Any:
+    """ndarray for a list of ``n`` finite floats within +-``limit``; ``_ABSENT`` for None;
+    None when not sure."""
     if v is None:
         return _ABSENT
     if type(v) is not list or len(v) != n or not frozenset(map(type, v)) <= _FLOAT_ONLY:
         return None
     if not -_FMAX <= sum(v) <= _FMAX:  # NaN or inf inside (or an overflowing sum: checked slowly)
         return None
+    if n and not (-limit <= min(v) and max(v) <= limit):  # (no NaN left: the sum is finite)
+        return None
     return np.array(v, dtype=np.float64)
 
 
-def _fast_scalar(v: Any) -> Any:
-    """float for a finite float; ``_ABSENT`` for None; None when not sure."""
+def _fast_scalar(v: Any, limit: float) -> Any:
+    """float for a finite float within +-``limit``; ``_ABSENT`` for None; None when not sure."""
     if v is None:
         return _ABSENT
-    if type(v) is not float or not -_FMAX <= v <= _FMAX:
+    if type(v) is not float or not -limit <= v <= limit:
         return None
     return v
 
 
 def _fast_stamp(d: dict[str, Any]) -> float | None:
     v = d.get("stamp_s")
-    if type(v) is not float or not 0.0 <= v <= _FMAX:
+    if type(v) is not float or not 0.0 <= v <= LIMITS["stamp_s"]:
         return None
     return v
 
@@ -176,6 +222,8 @@ class WheelStates:
         n = len(self.wheel_ids)
         if not math.isfinite(self.stamp_s) or self.stamp_s < 0:
             raise MessageError(f"wheels.stamp_s: expected a finite time >= 0 s, got {self.stamp_s}")
+        if self.stamp_s > LIMITS["stamp_s"]:
+            raise _too_large("wheels.stamp_s")
         if self.rate_rad_s is None and self.counts is None:
             raise MessageError("wheels: needs rate_rad_s or counts")
         for name in ("steer_rad", "rate_rad_s", "counts"):
@@ -257,6 +305,8 @@ class ImuSample:
     def __post_init__(self) -> None:
         if not math.isfinite(self.stamp_s) or self.stamp_s < 0:
             raise MessageError(f"imu.stamp_s: expected a finite time >= 0 s, got {self.stamp_s}")
+        if self.stamp_s > LIMITS["stamp_s"]:
+            raise _too_large("imu.stamp_s")
         if np.shape(self.gyro_rad_s) != (3,):
             raise MessageError(f"imu.gyro_rad_s: expected 3 values, got shape {np.shape(self.gyro_rad_s)}")
         _finite(self.gyro_rad_s, "imu.gyro_rad_s")
@@ -319,6 +369,9 @@ class DriveCommand:
                 raise MessageError(f"cmd.{name}: must be finite, got {v}")
         if self.stamp_s < 0:
             raise MessageError(f"cmd.stamp_s: expected a time >= 0 s, got {self.stamp_s}")
+        for name in ("stamp_s", "speed_m_s", "turn_rate_rad_s"):
+            if abs(getattr(self, name)) > LIMITS[name]:
+                raise _too_large(f"cmd.{name}")
 
     def to_dict(self) -> dict[str, Any]:
         return {"stamp_s": self.stamp_s, "speed_m_s": self.speed_m_s, "turn_rate_rad_s": self.turn_rate_rad_s}
@@ -353,10 +406,10 @@ def _fast_wheels(d: dict[str, Any]) -> WheelStates | None:
     motor_ids: tuple[str, ...] | None = () if motor_v is None else _fast_ids(motor_v)
     if motor_ids is None:
         return None
-    steer = _fast_vector(d.get("steer_rad"), n)
-    rate = _fast_vector(d.get("rate_rad_s"), n)
-    counts = _fast_vector(d.get("counts"), n)
-    current = _fast_vector(d.get("current_a"), len(motor_ids))
+    steer = _fast_vector(d.get("steer_rad"), n, LIMITS["steer_rad"])
+    rate = _fast_vector(d.get("rate_rad_s"), n, LIMITS["rate_rad_s"])
+    counts = _fast_vector(d.get("counts"), n, LIMITS["counts"])
+    current = _fast_vector(d.get("current_a"), len(motor_ids), LIMITS["current_a"])
     if steer is None or rate is None or counts is None or current is None:
         return None
     if rate is _ABSENT and counts is _ABSENT or current is not _ABSENT and not motor_ids:
@@ -371,10 +424,10 @@ def _fast_wheels(d: dict[str, Any]) -> WheelStates | None:
 def _fast_imu(d: dict[str, Any]) -> ImuSample | None:
     """The fast path of :meth:`ImuSample.from_dict` (None: let the checked path decide)."""
     stamp = _fast_stamp(d)
-    gyro = _fast_vector(d.get("gyro_rad_s"), 3)
-    accel = _fast_vector(d.get("accel_m_s2"), 3)
-    roll = _fast_scalar(d.get("roll_rad"))
-    pitch = _fast_scalar(d.get("pitch_rad"))
+    gyro = _fast_vector(d.get("gyro_rad_s"), 3, LIMITS["gyro_rad_s"])
+    accel = _fast_vector(d.get("accel_m_s2"), 3, LIMITS["accel_m_s2"])
+    roll = _fast_scalar(d.get("roll_rad"), _FMAX)
+    pitch = _fast_scalar(d.get("pitch_rad"), _FMAX)
     if stamp is None or gyro is None or gyro is _ABSENT or accel is None or roll is None or pitch is None:
         return None
     for angle in (roll, pitch):
@@ -389,13 +442,33 @@ def _fast_imu(d: dict[str, Any]) -> ImuSample | None:
 def _fast_cmd(d: dict[str, Any]) -> DriveCommand | None:
     """The fast path of :meth:`DriveCommand.from_dict` (None: let the checked path decide)."""
     stamp = _fast_stamp(d)
-    speed = _fast_scalar(d.get("speed_m_s"))
-    turn = _fast_scalar(d.get("turn_rate_rad_s"))
+    speed = _fast_scalar(d.get("speed_m_s"), LIMITS["speed_m_s"])
+    turn = _fast_scalar(d.get("turn_rate_rad_s"), LIMITS["turn_rate_rad_s"])
     if stamp is None or speed is None or speed is _ABSENT or turn is None:
         return None
     msg = object.__new__(DriveCommand)
     msg.__dict__.update(stamp_s=stamp, speed_m_s=speed, turn_rate_rad_s=0.0 if turn is _ABSENT else turn or 0.0)
     return msg
+
+
+_LEG_FIELDS = {"ft": ("force_n", "torque_nm"), "imu": ("gyro_rad_s", "accel_m_s2")}
+
+
+def leg_sample_from_dict(channel: str, d: Any) -> tuple[float, FloatArray]:
+    """One wheel-leg sample (docs/interface.md): ``channel`` ``"ft"`` or ``"imu"``.
+
+    Returns the stamp [s] and the row, shape (6,): force [N] + torque [N m] for ``ft``,
+    gyro [rad/s] + specific force [m/s^2] for ``imu``. :class:`MessageError` names the field.
+    """
+    if channel not in _LEG_FIELDS:
+        raise MessageError(f"leg: unknown channel {channel!r}")
+    what = f"leg.{channel}"
+    if not isinstance(d, Mapping):
+        raise MessageError(f"{what}: expected a JSON object")
+    stamp = _stamp(d, what)
+    a, b = (_vector(d, key, what, 3) for key in _LEG_FIELDS[channel])
+    assert a is not None and b is not None   # not optional: _vector raised
+    return stamp, np.concatenate([a, b])
 
 
 def as_float_array(values: Sequence[float] | FloatArray, name: str, n: int | None = None) -> FloatArray:

@@ -75,9 +75,11 @@ def test_vse_estimates_are_published_and_failures_never_stop_the_flag(tmp_path, 
         drive(d, tr, clock, n=5)
         assert wait_for(lambda: d.errors["vse"] >= 1)
         assert [s["state"] for s in published(tr, k.aws)][-1] == "GRIPPING"
-        # a camera without a calibration is rejected and counted
+        # a camera without a calibration is not subscribed to: its frames never reach the daemon
+        received = d.snapshot("inputs")["inputs"]["camera"]["received"]
         tr.publish(k.camera("rr"), png)
-        assert d.snapshot("inputs")["inputs"]["camera"]["rejected"] == {"no calibration for this camera": 1}
+        assert d.snapshot("inputs")["inputs"]["camera"]["received"] == received
+        assert d.snapshot("inputs")["inputs"]["camera"]["rejected"] == {}
     finally:
         d.close()
 

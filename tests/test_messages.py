@@ -81,9 +81,10 @@ def _junk_vector(n):
 
 
 _VEC3 = st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3)
+_STEER = st.lists(st.floats(-7.0, 7.0), min_size=3, max_size=3)   # across the +-2 pi limit
 _SCALAR = st.one_of(st.floats(-4, 4), _ELEMENT, st.just(_MISSING))
 _VALID = {
-    WheelStates: {"stamp_s": st.floats(0, 1e6), "wheel_ids": st.just(["fl", "fr", "rl"]), "steer_rad": _VEC3,
+    WheelStates: {"stamp_s": st.floats(0, 1e6), "wheel_ids": st.just(["fl", "fr", "rl"]), "steer_rad": _STEER,
                   "rate_rad_s": _VEC3, "counts": _VEC3, "motor_ids": st.just(["m1", "m2", "m3"]),
                   "current_a": _VEC3},
     ImuSample: {"stamp_s": st.floats(0, 1e6), "gyro_rad_s": _VEC3, "accel_m_s2": _VEC3,
@@ -176,3 +177,42 @@ def test_huge_integers_are_a_message_error_not_an_overflow():
         DriveCommand.from_dict({"stamp_s": 10**400, "speed_m_s": 0.0})
     with pytest.raises(MessageError, match="speed_m_s"):
         DriveCommand.from_dict({"stamp_s": 1.0, "speed_m_s": 10**400})
+
+
+@pytest.mark.parametrize("cls, field, n", [
+    (ImuSample, "gyro_rad_s", 3), (ImuSample, "accel_m_s2", 3), (WheelStates, "rate_rad_s", 3),
+    (WheelStates, "current_a", 3), (WheelStates, "steer_rad", 3), (WheelStates, "counts", 3),
+])
+def test_magnitudes_beyond_the_plausible_limit_are_rejected_by_both_paths(cls, field, n):
+    base = {ImuSample: {"stamp_s": 1.0, "gyro_rad_s": [0.0, 0.0, 0.0]},
+            WheelStates: {"stamp_s": 1.0, "wheel_ids": ["a", "b", "c"], "rate_rad_s": [1.0, 1.0, 1.0],
+                          "motor_ids": ["a", "b", "c"], "current_a": [0.1, 0.1, 0.1]}}[cls]
+    lim = ms.LIMITS[field]
+    ok = dict(base, **{field: [0.0, -lim, lim]})
+    assert _agree(cls, ok)                                        # at the limit: accepted
+    for v in (lim * 1.0001, 1e300, -1e308):
+        bad = dict(base, **{field: [0.0, v, 0.0]})
+        assert not _agree(cls, bad)
+        with pytest.raises(MessageError, match=f"{field}: magnitude above the plausible limit"):
+            cls.from_dict(bad)
+
+
+def test_stamps_and_commands_beyond_the_plausible_limit_are_rejected():
+    with pytest.raises(MessageError, match="stamp_s: magnitude above"):
+        ImuSample.from_dict({"stamp_s": 1e12, "gyro_rad_s": [0.0, 0.0, 0.0]})
+    with pytest.raises(MessageError, match="speed_m_s: magnitude above"):
+        DriveCommand.from_dict({"stamp_s": 1.0, "speed_m_s": 1e300})
+    with pytest.raises(MessageError, match="turn_rate_rad_s: magnitude above"):
+        DriveCommand(stamp_s=1.0, speed_m_s=0.0, turn_rate_rad_s=-1e4)
+    assert DriveCommand.from_dict({"stamp_s": 1.7e9, "speed_m_s": 100.0}).speed_m_s == 100.0
+
+
+def test_leg_samples_are_validated_by_field():
+    t, row = ms.leg_sample_from_dict("imu", {"stamp_s": 2.0, "gyro_rad_s": [0, 0, 1], "accel_m_s2": [0, 0, 9.8]})
+    assert t == 2.0 and row.tolist() == [0, 0, 1, 0, 0, 9.8]
+    for ch, d, match in [("ft", {"stamp_s": 10 ** 400, "force_n": [0, 0, 0], "torque_nm": [0, 0, 0]}, "leg.ft.stamp_s"),
+                         ("ft", {"stamp_s": 1.0, "force_n": [0, 0, math.nan], "torque_nm": [0, 0, 0]}, "force_n"),
+                         ("ft", {"stamp_s": 1.0, "force_n": [0, 0, 0]}, "torque_nm: missing"),
+                         ("imu", [1, 2], "expected a JSON object"), ("x", {}, "unknown channel")]:
+        with pytest.raises(MessageError, match=match):
+            ms.leg_sample_from_dict(ch, d)

@@ -287,3 +287,91 @@ def test_estimate_columns_come_from_the_batch_and_equal_the_status_values(fluffy
     for name, cols in got.values.items():
         for key, col in cols.items():
             np.testing.assert_array_equal(col, _column(want, lambda s, n=name, k=key: s.indicators[n].values.get(k)))
+
+
+def test_checkpoint_and_restore_undo_a_batch_exactly(fluffy, dry_sand):
+    """The daemon's guard: a batch undone by restore() leaves no trace in what follows."""
+    n = len(fluffy.wheels)
+
+    def w(t, counts):
+        return WheelStates(stamp_s=t, wheel_ids=fluffy.wheel_ids, steer_rad=np.zeros(n), counts=np.full(n, counts),
+                           motor_ids=fluffy.motor_ids, current_a=np.full(len(fluffy.motors), 0.05))
+
+    first = [m for i in range(10) for m in (imu(1 + 0.02 * i), w(1 + 0.02 * i, 40.0 * i))]
+    undone = [m for i in range(10, 15) for m in (imu(1 + 0.02 * i, yaw=0.3), w(1 + 0.02 * i, 90.0 * i))]
+    after = [m for i in range(10, 20) for m in (imu(1 + 0.02 * i), w(1 + 0.02 * i, 40.0 * i))]
+    a, b = AwsMonitor(fluffy, dry_sand), AwsMonitor(fluffy, dry_sand)
+    a.replay(first)
+    b.replay(first)
+    saved = b.checkpoint()
+    for _ in range(2):                  # a checkpoint can be restored more than once
+        b.replay(undone)
+        b.restore(saved)
+    assert b.counters.to_dict() == a.counters.to_dict()
+    want, got = a.replay(after), b.replay(after)
+    assert [s.to_dict() for s in got] == [s.to_dict() for s in want]
+
+
+def test_an_imu_stamped_ahead_of_the_wheel_clock_is_stale_not_fresh(fluffy, dry_sand):
+    """abs(): an IMU sample from the future of the wheel clock (one publisher restarted, or a
+    computer whose clock is ahead) is no evidence that the IMU works."""
+    m = AwsMonitor(fluffy, dry_sand)
+    limit = 2.0 * fluffy.imu_sample_period_s
+    m.update_imu(imu(50.0))
+    m.update_wheels(wheels(fluffy, 50.0 - 0.9 * limit))
+    assert m.evaluate(50.0 - 0.9 * limit).indicators["gyro"].level is Level.OK    # within the limit
+    m2 = AwsMonitor(fluffy, dry_sand)
+    m2.update_imu(imu(50.0))
+    m2.update_wheels(wheels(fluffy, 1.0))
+    st = m2.evaluate(1.0)
+    assert st.indicators["gyro"].level is Level.STALE and st.state == "UNKNOWN"
+    assert "clock disagrees" in st.indicators["gyro"].reason
+    # wheel states stamped after the evaluation time: the same rule
+    assert m2.evaluate(0.5).indicators["encoder"].level is Level.STALE
+    assert "clock disagreement" in m2.evaluate(0.5).indicators["encoder"].reason
+
+
+def test_receive_ages_make_a_silent_input_stale(fluffy, dry_sand):
+    m = AwsMonitor(fluffy, dry_sand)
+    limit = 2.0 * fluffy.imu_sample_period_s
+    m.update_imu(imu(1.0))
+    m.update_wheels(wheels(fluffy, 1.0))
+    assert m.peek(1.0, {"imu": limit}).state == "GRIPPING"
+    st = m.peek(1.0, {"imu": limit + 0.001})
+    assert st.indicators["gyro"].level is Level.STALE and "IMU silent" in st.indicators["gyro"].reason
+    st = m.peek(1.0, {"wheels": 2.0 * fluffy.sample_period_s + 0.001})
+    assert all(s.level is Level.STALE for s in st.indicators.values()) and st.state == "UNKNOWN"
+    # replay takes one entry per message
+    m2 = AwsMonitor(fluffy, dry_sand)
+    out = m2.replay([imu(1.0), wheels(fluffy, 1.0), wheels(fluffy, 1.02)], receive_age_s=[None, None,
+                                                                                          {"imu": limit + 0.02}])
+    assert [s.state for s in out] == ["GRIPPING", "UNKNOWN"]
+
+
+@pytest.mark.parametrize("rover_name", ["fluffy", "husky"])
+def test_every_value_within_the_message_limits_evaluates_without_error(rover_name, dry_sand):
+    """Messages at the plausible-magnitude limits (monitor/messages.py LIMITS) never overflow into
+    the fuzzy engine: no exception, no numpy warning (warnings are errors here), a defined state."""
+    from monitor.config import load_rover
+    from monitor.messages import LIMITS
+
+    r = load_rover(rover_name)
+    n, nm = len(r.wheels), len(r.motors)
+    m = AwsMonitor(r, dry_sand)
+    rng = np.random.default_rng(0)
+
+    def pick(key, k):
+        lim = LIMITS[key]
+        return rng.choice([-lim, lim, 0.0, 0.5 * lim, -1e-3 * lim], size=k)
+
+    t = 1.0
+    for i in range(200):
+        t += r.sample_period_s
+        m.update_command(DriveCommand(t, float(pick("speed_m_s", 1)[0]), float(pick("turn_rate_rad_s", 1)[0])))
+        m.update_imu(ImuSample(stamp_s=t, gyro_rad_s=pick("gyro_rad_s", 3), accel_m_s2=pick("accel_m_s2", 3)))
+        kw = {"rate_rad_s": pick("rate_rad_s", n)} if i % 2 else {"counts": np.round(pick("counts", n))}
+        m.update_wheels(WheelStates(stamp_s=t, wheel_ids=r.wheel_ids, steer_rad=pick("steer_rad", n),
+                                    motor_ids=r.motor_ids, current_a=pick("current_a", nm), **kw))
+        st = m.evaluate(t)
+        assert st.state in ("SLIPPING", "GRIPPING", "UNKNOWN")
+        assert st.confidence is None or 0.0 <= st.confidence <= 1.0

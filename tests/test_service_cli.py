@@ -118,3 +118,20 @@ def test_replay_bad_prefix_and_rate(capsys, tmp_path):
     write_log(log, [("rover/cmd", 1.0, {"stamp_s": 1.0, "speed_m_s": 0.1, "turn_rate_rad_s": 0.0})])
     one_line_error(capsys, ["replay", str(log), "--prefix", "r/"], "--prefix")
     one_line_error(capsys, ["replay", str(log), "--rate", "nan"], "--rate")
+
+
+def test_a_failure_of_the_running_daemon_is_a_logged_traceback_and_exit_1(monkeypatch, capsys, caplog):
+    """A bug that escapes the running daemon is not reported as a user error (exit 2): the whole
+    traceback is logged and `slipmon run` exits 1, after closing its session."""
+    from monitor.service.daemon import Daemon
+
+    def broken_run(self, stop=None):
+        raise ValueError("a bug inside the running daemon")
+
+    monkeypatch.setattr(Daemon, "run", broken_run)
+    with caplog.at_level("ERROR", logger="monitor.service"):
+        rc = main(["run", "--listen", f"tcp/127.0.0.1:{free_port()}"])
+    assert rc == 1
+    assert "slipmon daemon running" in capsys.readouterr().out
+    rec = [r for r in caplog.records if "failed while running" in r.getMessage()]
+    assert rec and rec[0].exc_info is not None and "a bug inside" in str(rec[0].exc_info[1])

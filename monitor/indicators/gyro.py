@@ -28,6 +28,7 @@ from monitor.status import IndicatorStatus, Level
 __all__ = ["GyroIndicator"]
 
 FloatArray = npt.NDArray[np.float64]
+ERR_CAP = 1e6  # normalised yaw-rate error: far beyond the fuzzy sets' "large" break point
 
 
 class GyroIndicator:
@@ -74,7 +75,11 @@ class GyroIndicator:
         v_long = rate_rad_s * self._radius * np.cos(steer_rad)
         cmd = np.where(np.isnan(commanded_speed_m_s), 0.0, np.abs(commanded_speed_m_s))
         v_ref = np.maximum(np.maximum(cmd, np.mean(np.abs(v_long), axis=-1)), self.settings.min_reference_speed_m_s)
-        err = np.abs(w_enc - yaw_rate_rad_s[:, None]) * self._b / v_ref[:, None]
+        with np.errstate(over="ignore", invalid="ignore"):
+            err = np.abs(w_enc - yaw_rate_rad_s[:, None]) * self._b / v_ref[:, None]
+        # a normalised error beyond ERR_CAP is "large" in every rule table; capping it keeps an
+        # extreme but finite input (one that overflows the product above) finite for the fuzzy engine
+        err = np.minimum(err, ERR_CAP)
         res = self._evaluate({p: err[:, i] for i, p in enumerate(self.pairs)})["confidence"]
         return np.clip(np.asarray(res, dtype=np.float64), 0.0, 1.0), w_enc, v_ref
 

@@ -22,11 +22,13 @@ status object per instant), bit for bit.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from itertools import repeat
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -108,6 +110,42 @@ class _IndicatorBatch:
     # the status values that are per-wheel estimates (slip_<wheel>, sinkage_<wheel>_m) as (B,)
     # columns, computed for the whole batch at once; None if the indicator publishes none
     estimates: Callable[[], dict[str, FloatArray]] | None = None
+
+
+@dataclass
+class _State:
+    """What :meth:`AwsMonitor.checkpoint` saves."""
+
+    rate_filter: WheelRateFilter
+    smoother: ConfidenceSmoother
+    counters: Counters
+    wheels: WheelStates | None
+    wheel_rates: FloatArray | None
+    wheel_steer: FloatArray | None
+    wheel_currents: FloatArray | None
+    rates_from_counts: bool
+    imu: ImuSample | None
+    cmd: DriveCommand | None
+    last_status: AwsStatus | None
+
+
+_T = TypeVar("_T")
+
+
+def _copied(obj: _T) -> _T:
+    """A copy of a filter object deep enough for its updates: arrays (updated in place) copied,
+    lists and dicts copied one level (their items are replaced, never changed in place)."""
+    c = copy.copy(obj)
+    for k, v in vars(c).items():
+        if isinstance(v, np.ndarray):
+            setattr(c, k, v.copy())
+        elif isinstance(v, (list, dict)):
+            setattr(c, k, copy.copy(v))
+    return c
+
+
+def _copied_counters(c: Counters) -> Counters:
+    return Counters(dict(c.accepted), dict(c.rejected), dict(c.out_of_order), dict(c.duplicate))
 
 
 @dataclass
@@ -242,17 +280,28 @@ class AwsMonitor:
 
     # ------------------------------------------------------------------ evaluation
 
-    def _snapshot(self, now_s: float) -> _Snapshot:
+    def _snapshot(self, now_s: float, receive_age_s: Mapping[str, float] | None = None) -> _Snapshot:
         snap = _Snapshot(stamp_s=now_s)
         wheel_max_age = STALE_FACTOR * self.rover.sample_period_s
         imu_max_age = STALE_FACTOR * self.rover.imu_sample_period_s
+        silent = receive_age_s or {}
         w = self._wheels
+        wheel_silent_s = silent.get("wheels")
         if w is None:
             snap.rates_reason = snap.currents_reason = "no wheel states received"
             snap.rates_level = Level.STALE
         elif now_s - w.stamp_s > wheel_max_age:
             snap.rates_reason = snap.currents_reason = (
                 f"wheel states stale: {now_s - w.stamp_s:.3f} s old (limit {wheel_max_age:.3f} s)")
+            snap.rates_level = Level.STALE
+        elif w.stamp_s - now_s > wheel_max_age:
+            snap.rates_reason = snap.currents_reason = (
+                f"clock disagreement: wheel states stamped {w.stamp_s - now_s:.3f} s after the evaluation "
+                f"time (limit {wheel_max_age:.3f} s)")
+            snap.rates_level = Level.STALE
+        elif wheel_silent_s is not None and wheel_silent_s > wheel_max_age:
+            snap.rates_reason = snap.currents_reason = (
+                f"wheel states silent: none received for {wheel_silent_s:.3f} s (limit {wheel_max_age:.3f} s)")
             snap.rates_level = Level.STALE
         else:
             if self._rates_from_counts and not self._rate_filter.ready:
@@ -265,10 +314,22 @@ class AwsMonitor:
             else:
                 snap.currents = self._wheel_currents
         imu = self._imu
+        imu_silent_s = silent.get("imu")
         if imu is None:
             snap.gyro_reason = "no IMU samples received"
+        elif imu_silent_s is not None and imu_silent_s > imu_max_age:
+            snap.gyro_reason = f"IMU silent: no sample received for {imu_silent_s:.3f} s (limit {imu_max_age:.3f} s)"
+        elif imu.stamp_s - now_s > imu_max_age:
+            # an IMU stamped in the future of the wheel clock is no evidence of a fresh IMU: the two
+            # clocks disagree (one publisher restarted with a new clock, or computers out of sync)
+            snap.gyro_reason = (f"IMU clock disagrees with the wheel clock: stamped {imu.stamp_s - now_s:.3f} s "
+                                f"ahead (limit {imu_max_age:.3f} s)")
         elif now_s - imu.stamp_s > imu_max_age:
-            snap.gyro_reason = f"IMU stale: {now_s - imu.stamp_s:.3f} s old (limit {imu_max_age:.3f} s)"
+            if imu_silent_s is not None:   # (and not silent: checked above)
+                snap.gyro_reason = (f"IMU clock disagrees with the wheel clock: stamped {now_s - imu.stamp_s:.3f} s "
+                                    f"behind while its samples keep arriving (limit {imu_max_age:.3f} s)")
+            else:
+                snap.gyro_reason = f"IMU stale: {now_s - imu.stamp_s:.3f} s old (limit {imu_max_age:.3f} s)"
         else:
             snap.yaw = imu.yaw_rate_rad_s
             if imu.pitch_rad is not None:
@@ -436,59 +497,102 @@ class AwsMonitor:
         return AwsStatus(stamp_s=stamp_s, state=state, flag=flag, confidence=confidence,
                          smoothed_confidence=smoothed, level=level, indicators=statuses, reason=reason)
 
-    def evaluate(self, now_s: float) -> AwsStatus:
-        """The fused status at time ``now_s`` (sensor clock) from the latest inputs."""
+    def evaluate(self, now_s: float, receive_age_s: Mapping[str, float] | None = None) -> AwsStatus:
+        """The fused status at time ``now_s`` (sensor clock) from the latest inputs.
+
+        ``receive_age_s``: for a live caller, how long ago (its own clock) each input was last
+        received, ``{"wheels": s, "imu": s}`` (either may be left out): an input silent for more
+        than its stale limit is STALE whatever its stamps say. Left out, only stamps count.
+        """
         if not math.isfinite(now_s):
             raise ValueError("now_s: must be finite")
-        snap = self._snapshot(now_s)
+        snap = self._snapshot(now_s, receive_age_s)
         status = self._fuse(now_s, self._indicator_statuses([snap])[0])
         self._last_status = status
         return status
 
-    def peek(self, now_s: float) -> AwsStatus:
+    def peek(self, now_s: float, receive_age_s: Mapping[str, float] | None = None) -> AwsStatus:
         """The status at ``now_s`` without changing any state (no smoothing step).
 
         For a watchdog that reports between samples: the sequence of :meth:`evaluate`
-        results stays exactly what a replay of the same messages gives.
+        results stays exactly what a replay of the same messages gives. ``receive_age_s``
+        as for :meth:`evaluate`.
         """
         if not math.isfinite(now_s):
             raise ValueError("now_s: must be finite")
-        return self._fuse(now_s, self._indicator_statuses([self._snapshot(now_s)])[0], smooth=False)
+        return self._fuse(now_s, self._indicator_statuses([self._snapshot(now_s, receive_age_s)])[0], smooth=False)
+
+    def checkpoint(self) -> _State:
+        """A copy of the monitor's state (inputs, filters, counters) for :meth:`restore`.
+
+        For a caller that must undo a batch that failed half-way (the daemon's guard); a few
+        microseconds (messages are immutable and shared; filter arrays are copied).
+        """
+        def cp(a: FloatArray | None) -> FloatArray | None:
+            return None if a is None else a.copy()
+
+        return _State(_copied(self._rate_filter), _copied(self._smoother), _copied_counters(self.counters),
+                      self._wheels, cp(self._wheel_rates), cp(self._wheel_steer), cp(self._wheel_currents),
+                      self._rates_from_counts, self._imu, self._cmd, self._last_status)
+
+    def restore(self, state: _State) -> None:
+        """Go back to a :meth:`checkpoint` (the checkpoint itself is left untouched: it can be
+        restored again)."""
+        st = state
+        self._rate_filter, self._smoother = _copied(st.rate_filter), _copied(st.smoother)
+        self.counters = _copied_counters(st.counters)
+        self._wheels, self._rates_from_counts = st.wheels, st.rates_from_counts
+        self._wheel_rates, self._wheel_steer, self._wheel_currents = (
+            None if a is None else a.copy() for a in (st.wheel_rates, st.wheel_steer, st.wheel_currents))
+        self._imu, self._cmd, self._last_status = st.imu, st.cmd, st.last_status
+
+    def forget(self, kind: str) -> None:
+        """Drop the latest ``"imu"`` or ``"cmd"`` input (as if none had been received)."""
+        if kind == "imu":
+            self._imu = None
+        elif kind == "cmd":
+            self._cmd = None
+        else:
+            raise ValueError(f"kind: expected 'imu' or 'cmd', got {kind!r}")
 
     @property
     def last_status(self) -> AwsStatus | None:
         return self._last_status
 
-    def _feed(self, messages: Iterable[WheelStates | ImuSample | DriveCommand], on_error: str) -> list[_Snapshot]:
+    def _feed(self, messages: Iterable[WheelStates | ImuSample | DriveCommand], on_error: str,
+              receive_age_s: Sequence[Mapping[str, float] | None] | None = None) -> list[_Snapshot]:
         """``update()`` each message; the snapshot after every accepted wheel-state message."""
         snaps: list[_Snapshot] = []
         update_wheels, update_imu, update_command = self.update_wheels, self.update_imu, self.update_command
-        for msg in messages:
+        ages: Iterable[Mapping[str, float] | None] = receive_age_s if receive_age_s is not None else repeat(None)
+        for msg, age in zip(messages, ages, strict=False):
             try:
                 if type(msg) is WheelStates:
                     if update_wheels(msg):
-                        snaps.append(self._snapshot(msg.stamp_s))
+                        snaps.append(self._snapshot(msg.stamp_s, age))
                 elif type(msg) is ImuSample:
                     update_imu(msg)
                 elif type(msg) is DriveCommand:
                     update_command(msg)
                 elif self.update(msg) and isinstance(msg, WheelStates):
-                    snaps.append(self._snapshot(msg.stamp_s))
+                    snaps.append(self._snapshot(msg.stamp_s, age))
             except MessageError:
                 if on_error == "raise":
                     raise
         return snaps
 
     def replay(self, messages: Iterable[WheelStates | ImuSample | DriveCommand],
-               on_error: str = "count") -> list[AwsStatus]:
+               on_error: str = "count",
+               receive_age_s: Sequence[Mapping[str, float] | None] | None = None) -> list[AwsStatus]:
         """Feed a time-ordered message sequence; evaluate after every accepted wheel-state message.
 
         Same result as calling ``update()`` then ``evaluate(msg.stamp_s)`` for each wheel
         message, with the fuzzy systems evaluated in one batch (fast on long logs).
         ``on_error="count"`` skips and counts messages that do not fit the rover;
-        ``"raise"`` re-raises.
+        ``"raise"`` re-raises. ``receive_age_s`` (a live caller): one entry per message, the
+        ``receive_age_s`` of :meth:`evaluate` for a wheel-state message (None: stamps only).
         """
-        snaps = self._feed(messages, on_error)
+        snaps = self._feed(messages, on_error, receive_age_s)
         statuses: list[AwsStatus] = []
         for start in range(0, len(snaps), _BATCH):
             chunk = snaps[start:start + _BATCH]

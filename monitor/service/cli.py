@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import threading
 from collections.abc import Iterator
@@ -91,12 +92,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     install_signal_handlers(stop)
 
+    started = threading.Event()
+
     def ready(d: Any) -> None:
+        started.set()
         print(f"slipmon daemon running: prefix {cfg.prefix}, rover {d.rover.name}, soil {d.soil.name}, "
               f"listening on {', '.join(listen_endpoints(cfg.zenoh)) or '-'}", flush=True)
 
-    with _zenoh_errors():
-        return run_daemon(cfg, stop, ready, freeze_gc=True)
+    try:
+        with _zenoh_errors():
+            return run_daemon(cfg, stop, ready, freeze_gc=True)
+    except Exception:
+        if not started.is_set():
+            raise                   # a start-up error (config, port, ...): the CLI's one-line message
+        # a failure of the running daemon is a bug, not a user error: the whole traceback, exit 1
+        logging.getLogger("monitor.service").exception("slipmon run: the daemon failed while running")
+        return 1
 
 
 def _cmd_status(args: argparse.Namespace) -> int:

@@ -2,13 +2,18 @@
 
 Threads and queues (all bounded):
 
-* transport callbacks only copy payloads: proprioceptive messages (wheels, IMU, command)
-  into one FIFO (the oldest is dropped and counted when full), camera frames into a
-  one-slot-per-camera "latest frame" table, wheel-leg samples into a FIFO per leg;
+* transport callbacks only copy payloads (and never log while holding the daemon's lock):
+  proprioceptive messages (wheels, IMU, command) into one FIFO bounded by count and bytes
+  (the oldest is dropped and counted when full), camera frames into a one-slot-per-camera
+  "latest frame" table, wheel-leg samples into a FIFO per leg (bounded the same way); only
+  the configured cameras and legs are subscribed to;
 * the **main loop** decodes the proprioceptive messages, feeds the
   :class:`~monitor.indicators.AwsMonitor` and publishes the fused AWS status (and each
   indicator) after every wheel-state update; a watchdog publishes STALE/UNKNOWN when
-  wheel states stop;
+  wheel states stop. The monitor is told, per wheel state, how long the IMU had been
+  silent by the daemon's clock (an IMU silent for over twice its period is STALE, whatever
+  its stamps say). A monitor that raises on a batch never stops the loop: the batch is
+  undone and fed one message at a time, the offending message rejected ("estimator error");
 * a **VSE worker** runs the visual sinkage estimator on the latest frame of each camera
   (OpenCV releases the GIL), a **contact worker** segments the wheel-leg streams and runs
   the CNN per impact (torch releases the GIL). Neither can delay or stop the
@@ -22,6 +27,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import threading
 import time
 from collections import deque
@@ -34,13 +40,18 @@ import numpy as np
 from monitor import __version__
 from monitor.config import ConfigError, load_rover, load_soil
 from monitor.indicators import AwsMonitor, AwsStatus
-from monitor.messages import DriveCommand, ImuSample, MessageError, WheelStates
+from monitor.messages import DriveCommand, ImuSample, MessageError, WheelStates, leg_sample_from_dict
 from monitor.service.config import WORKER_MODES, DaemonConfig, Keys
 from monitor.service.transport import Transport
 
-__all__ = ["Daemon", "InputStats", "RateLimitedLog"]
+__all__ = ["Daemon", "InputStats", "RateLimitedLog", "INBOX_BYTE_BUDGET", "LEG_BYTE_BUDGET", "MAX_REASONS"]
 
 log = logging.getLogger("slipmon.daemon")
+
+INBOX_BYTE_BUDGET = 64 * 1024 * 1024   # payload bytes waiting for the main loop (oldest dropped beyond)
+LEG_BYTE_BUDGET = 16 * 1024 * 1024     # payload bytes waiting per wheel-leg queue
+MAX_REASONS = 32                       # distinct reject reasons counted per input; more go to "other"
+ESTIMATOR_ERROR = "estimator error"    # a message the AWS monitor raised on (a bug or an unforeseen input)
 
 _DECODERS: dict[str, Callable[[Mapping[str, Any]], Any]] = {
     "wheels": WheelStates.from_dict,
@@ -58,24 +69,37 @@ def _dumps(obj: Any) -> bytes:
 
 
 class RateLimitedLog:
-    """At most one log line per key per interval; the lines in between are counted."""
+    """At most one log line per key per interval; the lines in between are counted.
 
-    def __init__(self, interval_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+    Keys are a fixed set chosen by the caller (never built from message contents), so the
+    tables stay small. ``exc_info=True`` attaches the current traceback to the first line
+    of that key only (later lines say the same error again, without it).
+    """
+
+    def __init__(self, interval_s: float, clock: Callable[[], float] = time.monotonic,
+                 logger: logging.Logger | None = None) -> None:
         self.interval_s = interval_s
         self._clock = clock
+        self._log = logger or log
         self._last: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
+        self._traced: set[str] = set()
         self._lock = threading.Lock()
 
-    def warning(self, key: str, msg: str, *args: Any) -> None:
+    def warning(self, key: str, msg: str, *args: Any, exc_info: bool = False) -> bool:
+        """Log unless ``key`` logged less than ``interval_s`` ago; True if a line was written."""
         now = self._clock()
         with self._lock:
             if now - self._last.get(key, -math.inf) < self.interval_s:
                 self._suppressed[key] = self._suppressed.get(key, 0) + 1
-                return
+                return False
             n = self._suppressed.pop(key, 0)
             self._last[key] = now
-        log.warning(msg + (f" ({n} similar suppressed)" if n else ""), *args)
+            trace = exc_info and key not in self._traced
+            if trace:
+                self._traced.add(key)
+        self._log.warning(msg + (f" ({n} similar suppressed)" if n else ""), *args, exc_info=trace)
+        return True
 
 
 @dataclass
@@ -100,6 +124,8 @@ class InputStats:
         self.received += 1
 
     def reject(self, reason: str) -> None:
+        if reason not in self.rejected and len(self.rejected) >= MAX_REASONS:
+            reason = "other"
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
     def to_dict(self, now: float) -> dict[str, Any]:
@@ -122,10 +148,20 @@ def _quantiles_ms(x: list[float]) -> dict[str, Any]:
     return {"n": len(x), "p50": round(float(q[0]), 4), "p99": round(float(q[1]), 4), "max": round(float(q[2]), 4)}
 
 
-def _reason(e: Exception) -> str:
-    """A short, bounded category for counting (the full text goes to the log)."""
-    text = str(e)
-    return text.split(":", 1)[0][:60] if text else type(e).__name__
+_NUMBER = re.compile(r"(?<![A-Za-z_])[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
+def _reason(e: BaseException) -> str:
+    """A short category for counting (the full text goes to the log): the text before the first
+    colon (for a :class:`MessageError`, the field), numbers replaced by ``#``, at most 60
+    characters; so a reason never carries a message's values."""
+    text = str(e).split(":", 1)[0]
+    text = _NUMBER.sub("#", text).strip()[:60]
+    return text or type(e).__name__
+
+
+def _kind_of(msg: Any) -> str:
+    return "wheels" if isinstance(msg, WheelStates) else "imu" if isinstance(msg, ImuSample) else "cmd"
 
 
 class Daemon:
@@ -136,10 +172,14 @@ class Daemon:
     config : the daemon config.
     transport : a :class:`~monitor.service.transport.Transport` (Zenoh, or in-memory in tests).
     clock : wall clock for ages, rates and the watchdog (monotonic seconds).
+    stop : the event that ends the daemon (set by SIGINT/SIGTERM). Given here, it is watched
+        during start-up too: the estimator processes' start (imports, model load: seconds)
+        gives up at once when it is set, and the daemon then starts nothing
+        (:attr:`cancelled`); ``run()`` returns at once.
     """
 
     def __init__(self, config: DaemonConfig, transport: Transport,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, stop: threading.Event | None = None) -> None:
         self.config = config
         self.keys = Keys(config.prefix)
         self.transport = transport
@@ -151,6 +191,8 @@ class Daemon:
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._inbox: deque[tuple[str, bytes, float]] = deque()
+        self._inbox_bytes = 0
+        self._inbox_budget = min(config.queue_depth * config.max_payload_bytes, INBOX_BYTE_BUDGET)
         self._wheels_queued = 0        # wheel-state messages in the inbox, not yet taken by the main loop
         self.stats: dict[str, InputStats] = {
             "wheels": InputStats(self.rover.sample_period_s),
@@ -159,15 +201,18 @@ class Daemon:
             "camera": InputStats(None),
             "leg": InputStats(None),
         }
-        self.restarts: dict[str, int] = {"wheels": 0, "imu": 0, "cmd": 0}
+        self.restarts: dict[str, int] = {"wheels": 0, "imu": 0, "cmd": 0, "leg": 0}
         self.published = {"aws": 0, "indicator": 0, "sinkage": 0, "contact": 0}
-        self.errors = {"vse": 0, "contact": 0, "publish": 0}
+        self.errors = {"vse": 0, "contact": 0, "publish": 0, "monitor": 0}
         self._rl = RateLimitedLog(config.log_interval_s, clock)
         # wheel state received (callback) -> its AWS status handed to the transport, last 2000
         self._processing_s: deque[float] = deque(maxlen=2000)
         # the main thread's CPU time for the same span (the rest of it is waiting for a core/the GIL)
         self._processing_cpu_s: deque[float] = deque(maxlen=2000)
         self._last_stamp: dict[str, float] = {}
+        # receive time (daemon clock) of the latest decoded message of each kind, in the main
+        # loop's order: what the monitor is told of an input's silence (receive_age_s)
+        self._last_recv: dict[str, float] = {}
         self._clock_offset: float | None = None    # wall - sensor time, from the latest wheel state
         self._last_wheel_wall: float | None = None
         self._last_watchdog_wall = -math.inf
@@ -176,10 +221,13 @@ class Daemon:
         self._contact: dict[str, dict[str, Any]] = {}
         self._frames: dict[str, tuple[bytes, float | None, float]] = {}
         self._frame_event = threading.Event()
-        self._legs: dict[str, deque[tuple[str, bytes, float]]] = {leg: deque(maxlen=config.queue_depth)
-                                                                 for leg in config.legs}
+        self._legs: dict[str, deque[tuple[str, bytes, float]]] = {leg: deque() for leg in config.legs}
+        self._leg_bytes: dict[str, int] = {leg: 0 for leg in config.legs}
+        self._leg_budget = min(config.queue_depth * config.max_payload_bytes, LEG_BYTE_BUDGET)
+        self._leg_last: dict[str, dict[str, float]] = {leg: {} for leg in config.legs}
         self._leg_event = threading.Event()
-        self._stop = threading.Event()
+        self._stop = stop if stop is not None else threading.Event()
+        self.cancelled = False                     # stopped during start-up: nothing was started
         self._workers: list[threading.Thread] = []
         self._pub: dict[str, Callable[[bytes], None]] = {}
         self._vse: dict[str, str] = {}            # wheel -> calibration file
@@ -191,14 +239,14 @@ class Daemon:
     # ------------------------------------------------------------------ set-up
 
     def _load_heavy_estimators(self) -> None:
-        from monitor.service.workers import EstimatorProcess, InlineEstimator
+        from monitor.service.workers import EstimatorProcess, InlineEstimator, StartCancelled
 
         if self.config.workers not in WORKER_MODES:
             raise ConfigError(f"workers: must be one of {', '.join(WORKER_MODES)}, got {self.config.workers!r}")
 
         def runner(kind: str, args: tuple[Any, ...]) -> Any:
             if self.config.workers == "process":
-                return EstimatorProcess(kind, args, timeout_s=self.config.worker_timeout_s)
+                return EstimatorProcess(kind, args, timeout_s=self.config.worker_timeout_s, stop=self._stop)
             return InlineEstimator(kind, args)
 
         try:
@@ -212,6 +260,13 @@ class Daemon:
 
                 self._contact_runner = runner("contact", (self.config.contact_model,))
                 self._segmenters = {leg: StreamingSegmenter() for leg in self.config.legs}
+        except StartCancelled:
+            # SIGINT/SIGTERM while an estimator process was starting: start nothing, exit now
+            self._close_runners()
+            self._vse_runner = self._contact_runner = None
+            self._vse, self._segmenters = {}, {}
+            self.cancelled = True
+            log.info("stop requested during start-up")
         except BaseException:
             self._close_runners()
             raise
@@ -222,8 +277,13 @@ class Daemon:
                 r.close()
 
     def start(self) -> None:
+        """Declare the publishers, subscribers, queryable and token; start the workers.
+        Does nothing when the daemon was stopped during start-up (:attr:`cancelled`)."""
         k, t = self.keys, self.transport
         self._last_status = self.monitor.peek(0.0)   # UNKNOWN until data arrives, never empty
+        if self._stop.is_set():
+            self.cancelled = True
+            return
         self._pub["aws"] = t.publisher(k.aws)
         if self.config.publish_indicators:
             for name in ("encoder", "gyro", "current"):
@@ -236,9 +296,12 @@ class Daemon:
         # order they arrive on the link (separate subscribers may be called from different
         # threads, which would reorder IMU and wheel samples published back to back).
         t.subscribe(k.proprio, self._on_proprio_any)
-        t.subscribe(k.cameras, self._on_camera)
-        if self._segmenters:
-            t.subscribe(k.legs, self._on_leg)
+        # only the configured cameras and legs: frames nobody will process never reach the daemon
+        for wheel in self._vse:
+            t.subscribe(k.camera(wheel), self._on_camera)
+        for leg in self._segmenters:
+            for what in ("ft", "imu"):
+                t.subscribe(k.leg(leg, what), self._on_leg)
         t.serve_queries(k.status, self._on_status_query)
         t.declare_token(k.alive)
         if self._vse:
@@ -260,50 +323,72 @@ class Daemon:
 
     def _on_proprio(self, kind: str, payload: bytes) -> None:
         now = self.clock()
+        size = len(payload)
         with self._cond:
             st = self.stats[kind]
             st.arrived(now)
-            if len(payload) > self.config.max_payload_bytes:
+            too_large = size > self.config.max_payload_bytes
+            if too_large:
                 st.reject("payload too large")
-                self._rl.warning(f"{kind}-size", "%s: rejected a %d-byte payload (limit %d)", kind, len(payload),
-                                 self.config.max_payload_bytes)
-                return
-            if len(self._inbox) >= self.config.queue_depth:
-                old_kind = self._inbox.popleft()[0]
-                self.stats[old_kind].dropped += 1
-                self._wheels_queued -= old_kind == "wheels"
-            self._inbox.append((kind, payload, now))
-            self._wheels_queued += kind == "wheels"
-            self._cond.notify()
+            else:
+                # bounded by count and by bytes: the oldest messages make room
+                while self._inbox and (len(self._inbox) >= self.config.queue_depth
+                                       or self._inbox_bytes + size > self._inbox_budget):
+                    old_kind, old_payload, _ = self._inbox.popleft()
+                    self._inbox_bytes -= len(old_payload)
+                    self.stats[old_kind].dropped += 1
+                    self._wheels_queued -= old_kind == "wheels"
+                self._inbox.append((kind, payload, now))
+                self._inbox_bytes += size
+                self._wheels_queued += kind == "wheels"
+                self._cond.notify()
+        if too_large:   # logged outside the lock: a slow log handler never blocks the other callbacks
+            self._rl.warning(f"{kind}-size", "%s: rejected a %d-byte payload (limit %d)", kind, size,
+                             self.config.max_payload_bytes)
 
     def _on_camera(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         now = self.clock()
         wheel = key.rsplit("/", 1)[-1]
+        problem = ""
+        stamp = None
+        if attachment:
+            try:
+                stamp = float(json.loads(attachment)["stamp_s"])
+                if not math.isfinite(stamp):
+                    raise ValueError("stamp_s not finite")
+            except Exception:          # not JSON, no stamp_s, not a number, 400 digits: rejected
+                problem = "bad attachment"
         with self._lock:
             st = self.stats["camera"]
             st.arrived(now)
             if wheel not in self._vse:
                 st.reject("no calibration for this camera")
-                self._rl.warning(f"cam-{wheel}", "camera %s: no calibration configured; frame ignored", wheel)
-                return
-            if len(payload) > self.config.max_image_bytes:
+                problem = "unconfigured"
+            elif len(payload) > self.config.max_image_bytes:
                 st.reject("image too large")
-                return
-            if wheel in self._frames:
-                st.dropped += 1          # replaced before processing: only the latest frame counts
-            stamp = None
-            if attachment:
-                try:
-                    stamp = float(json.loads(attachment).get("stamp_s"))
-                except (ValueError, TypeError, AttributeError):
-                    stamp = None
-            self._frames[wheel] = (payload, stamp, now)
-        self._frame_event.set()
+                problem = "too large"
+            elif problem:
+                st.reject("bad attachment")
+            else:
+                if wheel in self._frames:
+                    st.dropped += 1          # replaced before processing: only the latest frame counts
+                self._frames[wheel] = (payload, stamp, now)
+        if problem == "unconfigured":
+            self._rl.warning("cam-unconfigured", "camera %s: no calibration configured; frame ignored", wheel[:40])
+        elif problem == "too large":
+            self._rl.warning("cam-size", "camera %s: rejected a %d-byte image (limit %d)", wheel, len(payload),
+                             self.config.max_image_bytes)
+        elif problem:
+            self._rl.warning("cam-attachment", "camera %s: rejected a frame: attachment is not "
+                             '{"stamp_s": <finite number>}', wheel)
+        else:
+            self._frame_event.set()
 
     def _on_leg(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         now = self.clock()
         parts = key.split("/")
         leg, what = parts[-2], parts[-1]
+        size = len(payload)
         with self._lock:
             st = self.stats["leg"]
             st.arrived(now)
@@ -311,12 +396,19 @@ class Daemon:
             if q is None or what not in ("ft", "imu"):
                 st.reject("unknown leg or channel")
                 return
-            if len(payload) > self.config.max_payload_bytes:
+            too_large = size > self.config.max_payload_bytes
+            if too_large:
                 st.reject("payload too large")
-                return
-            if len(q) == q.maxlen:
-                st.dropped += 1
-            q.append((what, payload, now))
+            else:
+                while q and (len(q) >= self.config.queue_depth or self._leg_bytes[leg] + size > self._leg_budget):
+                    self._leg_bytes[leg] -= len(q.popleft()[1])
+                    st.dropped += 1
+                q.append((what, payload, now))
+                self._leg_bytes[leg] += size
+        if too_large:
+            self._rl.warning("leg-size", "leg %s: rejected a %d-byte %s payload (limit %d)", leg, size, what,
+                             self.config.max_payload_bytes)
+            return
         self._leg_event.set()
 
     # ------------------------------------------------------------------ main loop
@@ -327,12 +419,18 @@ class Daemon:
         tick = min(0.05, self.rover.sample_period_s / 2)
         while not stop.is_set() and not self._stop.is_set():
             batch = self._take_inbox(wait_s=tick)
-            if batch:
-                cpu0 = time.thread_time()
-                self._process_batch(batch)
-                if batch[-1][0] == "wheels":
-                    self._processing_cpu_s.append(time.thread_time() - cpu0)
-            self._watchdog()
+            try:
+                if batch:
+                    cpu0 = time.thread_time()
+                    self._process_batch(batch)
+                    if batch[-1][0] == "wheels":
+                        self._processing_cpu_s.append(time.thread_time() - cpu0)
+                self._watchdog()
+            except Exception as e:   # a bug outside the monitor's own guard: this batch is lost, not the daemon
+                with self._lock:
+                    self.errors["monitor"] += 1
+                self._rl.warning("main-loop", "main loop error (batch of %d messages lost): %s: %s", len(batch),
+                                 type(e).__name__, str(e)[:200], exc_info=True)
 
     def _take_inbox(self, wait_s: float = 0.0) -> list[tuple[str, bytes, float]]:
         """Everything queued for the main loop, in arrival order (the inbox is left empty);
@@ -342,6 +440,7 @@ class Daemon:
                 self._cond.wait(timeout=wait_s)
             batch = list(self._inbox)
             self._inbox.clear()
+            self._inbox_bytes = 0
             self._wheels_queued = 0
         return batch
 
@@ -374,10 +473,14 @@ class Daemon:
         """Decode, then run the monitor over the batch in one go (same result as one by one).
 
         When the loop keeps up, batches hold one message and latency is minimal; when it
-        falls behind, larger batches cost less per message, so it catches up.
+        falls behind, larger batches cost less per message, so it catches up. Each wheel-state
+        message carries how long the IMU had been silent when it arrived (receive times, in
+        arrival order): an IMU silent for over twice its period is STALE whatever its stamps say.
         """
         pending: list[Any] = []
+        ages: list[dict[str, float] | None] = []
         recv_of_wheels: list[float] = []
+        last_recv = self._last_recv
         for kind, payload, recv in batch:
             msg = self._decode(kind, payload)
             if msg is None:
@@ -385,8 +488,8 @@ class Daemon:
             last = self._last_stamp.get(kind)
             if last is not None and msg.stamp_s < last - self.config.restart_backwards_s:
                 # the source restarted with a new clock: start over rather than reject it forever
-                self._run_monitor(pending, recv_of_wheels)
-                pending, recv_of_wheels = [], []
+                self._run_monitor(pending, ages, recv_of_wheels)
+                pending, ages, recv_of_wheels = [], [], []
                 self.restarts[kind] += 1
                 self.monitor.reset()
                 self._last_stamp.clear()
@@ -396,13 +499,25 @@ class Daemon:
             pending.append(msg)
             if kind == "wheels":
                 recv_of_wheels.append(recv)
-        self._run_monitor(pending, recv_of_wheels)
+                imu_recv = last_recv.get("imu")
+                ages.append(None if imu_recv is None else {"imu": recv - imu_recv})
+            else:
+                ages.append(None)
+            last_recv[kind] = recv
+        self._run_monitor(pending, ages, recv_of_wheels)
 
-    def _run_monitor(self, msgs: list[Any], recv_of_wheels: list[float]) -> None:
+    def _run_monitor(self, msgs: list[Any], ages: list[dict[str, float] | None], recv_of_wheels: list[float]) -> None:
         if not msgs:
             return
         before = self.monitor.counters.to_dict()
-        statuses = self.monitor.replay(msgs)
+        saved = self.monitor.checkpoint()
+        try:
+            statuses = self.monitor.replay(msgs, receive_age_s=ages)
+        except Exception:
+            # a bug, or an input no validation foresaw: never the end of the daemon. Undo the
+            # batch, then feed it one message at a time, rejecting the ones the monitor raises on.
+            self.monitor.restore(saved)
+            statuses = self._replay_one_by_one(msgs, ages)
         after = self.monitor.counters.to_dict()
         with self._lock:
             for kind in ("wheels", "imu", "cmd"):
@@ -423,6 +538,48 @@ class Daemon:
                 done = self.clock()
                 self._processing_s.extend(done - r for r in recv_of_wheels)
 
+    def _replay_one_by_one(self, msgs: list[Any], ages: list[dict[str, float] | None]) -> list[AwsStatus]:
+        """The slow path of :meth:`_run_monitor` after the monitor raised on a batch.
+
+        A wheel-state message the monitor raises on may be innocent: the fault can sit in the
+        latest IMU sample or command it is evaluated with (an IMU message is only used at the next
+        wheel state). So that message is tried again without the IMU, then without the command:
+        the one whose removal makes it pass is the offender (dropped, counted); else the wheel
+        message is. Offenders count as rejected, reason ``"estimator error"``.
+        """
+        statuses: list[AwsStatus] = []
+        monitor = self.monitor
+        for msg, age in zip(msgs, ages, strict=True):
+            saved = monitor.checkpoint()
+            try:
+                statuses += monitor.replay([msg], receive_age_s=[age])
+                continue
+            except Exception as e:
+                error: Exception = e
+            offender = _kind_of(msg)
+            if offender == "wheels":
+                for drop in (("imu",), ("cmd",), ("imu", "cmd")):
+                    monitor.restore(saved)
+                    for kind in drop:
+                        monitor.forget(kind)
+                    try:
+                        statuses += monitor.replay([msg], receive_age_s=[age])
+                    except Exception:
+                        continue
+                    offender = drop[0] if len(drop) == 1 else "imu"
+                    break
+                else:
+                    monitor.restore(saved)
+            else:
+                monitor.restore(saved)
+            with self._lock:
+                self.stats[offender].reject(ESTIMATOR_ERROR)
+                self.errors["monitor"] += 1
+            self._rl.warning("monitor-error", "the AWS monitor raised on a%s %s message (rejected): %s: %s",
+                             "n" if offender == "imu" else "", offender, type(error).__name__, str(error)[:200],
+                             exc_info=True)
+        return statuses
+
     def _watchdog(self) -> None:
         """Wheel states overdue: publish what the monitor says now (STALE/UNKNOWN), once a period."""
         if self._wheels_queued:
@@ -437,10 +594,18 @@ class Daemon:
         self._last_watchdog_wall = now
         # peek: report STALE/UNKNOWN without touching the monitor's state, so that the stream of
         # per-sample statuses stays exactly what `slipmon evaluate` computes from the same data
-        if self._clock_offset is None:
-            status = self.monitor.peek(0.0)
-        else:
-            status = self.monitor.peek(max(now - self._clock_offset, 0.0))
+        ages = {kind: now - t for kind, t in self._last_recv.items() if kind in ("wheels", "imu")}
+        try:
+            if self._clock_offset is None:
+                status = self.monitor.peek(0.0, ages)
+            else:
+                status = self.monitor.peek(max(now - self._clock_offset, 0.0), ages)
+        except Exception as e:   # the latest inputs make the monitor raise: its next message decides
+            with self._lock:
+                self.errors["monitor"] += 1
+            self._rl.warning("monitor-error", "the AWS monitor raised in the watchdog: %s: %s", type(e).__name__,
+                             str(e)[:200], exc_info=True)
+            return
         self._publish_status(status)
 
     def _publish_status(self, status: AwsStatus) -> None:
@@ -466,56 +631,112 @@ class Daemon:
 
     def _vse_worker(self) -> None:
         while not self._stop.is_set():
-            self._frame_event.wait(timeout=0.5)
-            self._frame_event.clear()
-            with self._lock:
-                frames, self._frames = self._frames, {}
-            for wheel, (payload, stamp, _recv) in frames.items():
-                try:
-                    d = {"wheel": wheel, "stamp_s": stamp, **self._vse_runner.request((wheel, payload))}
-                    text = json.dumps(d, allow_nan=False, default=float)
-                    with self._lock:
-                        self._sinkage[wheel] = d
-                        self.stats["camera"].accepted += 1
-                    self._pub[f"sinkage/{wheel}"](text.encode())
-                    self.published["sinkage"] += 1
-                except Exception as e:
-                    if self._stop.is_set():
-                        return
+            try:
+                self._vse_step()
+            except Exception as e:     # a bug in the worker itself: counted, logged, the worker lives on
+                if self._stop.is_set():
+                    return
+                with self._lock:
                     self.errors["vse"] += 1
-                    self._rl.warning("vse", "VSE failed on camera %s: %s", wheel, e)
+                self._rl.warning("vse-worker", "VSE worker error: %s: %s", type(e).__name__, str(e)[:200],
+                                 exc_info=True)
+
+    def _vse_step(self) -> None:
+        """Wait for frames, then estimate the latest frame of each camera (each guarded on its own)."""
+        self._frame_event.wait(timeout=0.5)
+        self._frame_event.clear()
+        with self._lock:
+            frames, self._frames = self._frames, {}
+        for wheel, (payload, stamp, _recv) in frames.items():
+            try:
+                d = {"wheel": wheel, "stamp_s": stamp, **self._vse_runner.request((wheel, payload))}
+                text = json.dumps(d, allow_nan=False, default=float)
+                with self._lock:
+                    self._sinkage[wheel] = d
+                    self.stats["camera"].accepted += 1
+                self._pub[f"sinkage/{wheel}"](text.encode())
+                self.published["sinkage"] += 1
+            except Exception as e:
+                if self._stop.is_set():
+                    return
+                with self._lock:
+                    self.errors["vse"] += 1
+                self._rl.warning("vse", "VSE failed on camera %s: %s", wheel, e)
 
     def _contact_worker(self) -> None:
         while not self._stop.is_set():
-            self._leg_event.wait(timeout=0.5)
-            self._leg_event.clear()
-            for leg, q in self._legs.items():
-                seg = self._segmenters[leg]
-                while q:
+            try:
+                self._contact_step()
+            except Exception as e:     # a bug in the worker itself: counted, logged, the worker lives on
+                if self._stop.is_set():
+                    return
+                with self._lock:
+                    self.errors["contact"] += 1
+                self._rl.warning("contact-worker", "contact worker error: %s: %s", type(e).__name__, str(e)[:200],
+                                 exc_info=True)
+
+    def _contact_step(self) -> None:
+        """Wait for wheel-leg samples, then take every queued one (each guarded on its own)."""
+        self._leg_event.wait(timeout=0.5)
+        self._leg_event.clear()
+        for leg, q in self._legs.items():
+            while q and not self._stop.is_set():
+                with self._lock:
+                    if not q:
+                        break
+                    what, payload, _recv = q.popleft()
+                    self._leg_bytes[leg] -= len(payload)
+                try:
+                    self._leg_sample(leg, what, payload)
+                except Exception as e:   # the segmenter or the estimate failing on one sample
                     with self._lock:
-                        if not q:
-                            break
-                        what, payload, _recv = q.popleft()
-                    try:
-                        d = json.loads(payload)
-                        t = float(d["stamp_s"])
-                        if what == "ft":
-                            sample = np.asarray(list(d["force_n"]) + list(d["torque_nm"]), dtype=float)
-                            seg.push_ft(t, sample)
-                        else:
-                            sample = np.asarray(list(d["gyro_rad_s"]) + list(d["accel_m_s2"]), dtype=float)
-                            seg.push_imu(t, sample)
-                        with self._lock:
-                            self.stats["leg"].accepted += 1
-                    except (ValueError, KeyError, TypeError) as e:
-                        why = ("not JSON" if isinstance(e, json.JSONDecodeError)
-                               else f"missing {e}" if isinstance(e, KeyError) else _reason(e))
-                        with self._lock:
-                            self.stats["leg"].reject(why)
-                        self._rl.warning(f"leg-{leg}", "leg %s: rejected %s sample: %s", leg, what, e)
-                        continue
-                    for impact in seg.pop():
-                        self._estimate_impact(leg, impact)
+                        self.stats["leg"].reject(ESTIMATOR_ERROR)
+                        self.errors["contact"] += 1
+                    self._rl.warning("leg-error", "leg %s: %s sample failed: %s: %s", leg, what, type(e).__name__,
+                                     str(e)[:200], exc_info=True)
+
+    def _leg_sample(self, leg: str, what: str, payload: bytes) -> None:
+        """One wheel-leg sample: validate, check its order, segment, estimate any closed impact."""
+        try:
+            t, row = leg_sample_from_dict(what, json.loads(payload))
+        except (ValueError, TypeError, RecursionError) as e:   # JSONDecodeError, MessageError, bad UTF-8
+            why = _reason(e) if isinstance(e, MessageError) else "not JSON"
+            with self._lock:
+                self.stats["leg"].reject(why)
+            self._rl.warning(f"leg-{what}-bad", "leg %s: rejected %s sample: %s", leg, what, str(e)[:200])
+            return
+        last = self._leg_last[leg]
+        prev = last.get(what)
+        if prev is not None and t < prev - self.config.restart_backwards_s:
+            # the leg's publisher restarted with a new clock: a fresh segmenter, both channels anew
+            from monitor.contact.features import StreamingSegmenter
+
+            self._segmenters[leg] = StreamingSegmenter()
+            last.clear()
+            with self._lock:
+                self.restarts["leg"] += 1
+            self._rl.warning(f"leg-restart-{leg}", "leg %s: %s time went back %.3f s -> publisher restarted; "
+                             "segmenter reset", leg, what, prev - t)
+        elif prev is not None and t <= prev:
+            with self._lock:
+                self.stats["leg"].reject("duplicate" if t == prev else "out of order")
+            return
+        last[what] = t
+        seg = self._segmenters[leg]
+        try:
+            if what == "ft":
+                seg.push_ft(t, row)
+            else:
+                seg.push_imu(t, row)
+        except ValueError as e:
+            with self._lock:
+                self.stats["leg"].reject(_reason(e))
+            self._rl.warning(f"leg-{what}-bad", "leg %s: rejected %s sample: %s", leg, what, str(e)[:200])
+            return
+        with self._lock:
+            self.stats["leg"].accepted += 1
+        for impact in seg.pop():
+            self._estimate_impact(leg, impact)
 
     def _estimate_impact(self, leg: str, impact: Any) -> None:
         try:
@@ -547,6 +768,7 @@ class Daemon:
             inputs[kind]["duplicate"] = m["duplicate"][kind]
             inputs[kind]["restarts"] = self.restarts[kind]
             inputs[kind]["rejected_by_monitor"] = m["rejected"][kind]
+        inputs["leg"]["restarts"] = self.restarts["leg"]
         full = {
             "version": __version__,
             "uptime_s": round(now - self.started_wall, 3),

@@ -71,8 +71,11 @@ def run_daemon(config: DaemonConfig, stop: threading.Event | None = None,
     transport = ZenohTransport(config.zenoh)
     daemon: Daemon | None = None
     try:
-        daemon = Daemon(config, transport)
+        daemon = Daemon(config, transport, stop=stop)
         daemon.start()
+        if daemon.cancelled:        # stopped (SIGINT/SIGTERM) while an estimator process started
+            log.info("slipmon daemon: stopped during start-up")
+            return 0
         if freeze_gc:
             gc.collect()
             gc.freeze()

@@ -31,8 +31,8 @@ from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any, Protocol
 
-__all__ = ["Estimator", "EstimatorProcess", "InlineEstimator", "EstimatorCrashed", "vse_factory",
-           "contact_factory"]
+__all__ = ["Estimator", "EstimatorProcess", "InlineEstimator", "EstimatorCrashed", "StartCancelled",
+           "vse_factory", "contact_factory"]
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +42,10 @@ Handler = Callable[[Any], dict[str, Any]]
 
 class EstimatorCrashed(RuntimeError):
     """The estimator's process died or did not answer in time (it is restarted)."""
+
+
+class StartCancelled(EstimatorCrashed):
+    """The stop event was set while the estimator's process was starting (it was killed)."""
 
 
 class Estimator(Protocol):
@@ -130,10 +134,13 @@ class EstimatorProcess:
     start_timeout_s : longest wait for the child to build its estimator (imports, model load).
     threads : OpenCV / torch threads in the child (1: one core for the estimator, the other
         for the proprioceptive path on a two-core computer).
+    stop : the daemon's stop event: a start (imports, model load: seconds) waiting for the
+        child gives up within 0.1 s of it being set (:class:`StartCancelled`), so SIGINT/SIGTERM
+        during start-up end the daemon at once.
     """
 
     def __init__(self, kind: str, args: tuple[Any, ...], timeout_s: float = 5.0,
-                 start_timeout_s: float = 120.0, threads: int = 1) -> None:
+                 start_timeout_s: float = 120.0, threads: int = 1, stop: threading.Event | None = None) -> None:
         if kind not in FACTORIES:
             raise ValueError(f"unknown estimator kind {kind!r}")
         self.kind, self.args = kind, args
@@ -144,6 +151,7 @@ class EstimatorProcess:
         self._conn: Connection | None = None
         self._lock = threading.Lock()
         self._closed = False
+        self._stop = stop
         self._start()
 
     @property
@@ -158,10 +166,13 @@ class EstimatorProcess:
         child.close()
         deadline = time.monotonic() + self.start_timeout_s
         while not parent.poll(0.1):
-            if not proc.is_alive() or time.monotonic() > deadline or self._closed:
+            stopping = self._stop is not None and self._stop.is_set()
+            if not proc.is_alive() or time.monotonic() > deadline or self._closed or stopping:
                 proc.kill()
                 proc.join(1.0)
                 parent.close()
+                if stopping:
+                    raise StartCancelled(f"{self.kind} estimator start cancelled: stop requested")
                 raise EstimatorCrashed(f"{self.kind} estimator process did not start")
         try:
             status, detail = parent.recv()
