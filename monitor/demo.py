@@ -148,11 +148,10 @@ def _config_files(sc: Any) -> tuple[str, str]:
 def run_demo(rover: str = "fluffy", soil: str = "dry_sand", duration_s: float = 60.0, slope_deg: float = 12.0,
              speed_m_s: float = 0.06, seed: int = 1, speedup: float = 10.0, out: TextIO = sys.stdout,
              min_gap_s: float = 0.5, heartbeat_s: float = 5.0, scenario: str = DEFAULT_SCENARIO) -> int:
-    import zenoh
 
     from monitor.service.config import DaemonConfig, Keys, ZenohSettings
     from monitor.service.runner import client_settings, query_status, run_daemon
-    from monitor.service.transport import matched, zenoh_config
+    from monitor.service.transport import matched, open_session
 
     if scenario == "builtin":
         desc, rover, soil, msgs, truth = _builtin_drive(rover, soil, duration_s, slope_deg, speed_m_s, seed)
@@ -184,7 +183,7 @@ def run_demo(rover: str = "fluffy", soil: str = "dry_sand", duration_s: float = 
         if not ready.wait(30.0) or failure:
             raise RuntimeError(f"daemon did not start: {failure[0] if failure else 'timeout'}")
         client = client_settings([endpoint])
-        with zenoh.open(zenoh_config(client)) as session:
+        with open_session(client) as session:
             sub = session.declare_subscriber(keys.aws, lambda s: received.put(s.payload.to_bytes()))
             pubs = {"wheels": session.declare_publisher(keys.wheels), "imu": session.declare_publisher(keys.imu),
                     "cmd": session.declare_publisher(keys.cmd)}
@@ -234,9 +233,9 @@ def run_demo(rover: str = "fluffy", soil: str = "dry_sand", duration_s: float = 
                 drain()
                 time.sleep(0.02)
             status = query_status(client, cfg.prefix, part="inputs", timeout_s=5.0)
-            sub.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub: untyped
+            sub.undeclare()
             for p in pubs.values():
-                p.undeclare()  # type: ignore[no-untyped-call]  # zenoh stub: untyped
+                p.undeclare()
         inputs = status["inputs"]
         print(f"daemon counters: wheels accepted {inputs['wheels']['accepted']}, imu {inputs['imu']['accepted']}, "
               f"cmd {inputs['cmd']['accepted']}; rejected "

@@ -225,13 +225,12 @@ def _camera_setup(n: int, tmpdir: Path) -> tuple[list[str], list[bytes]]:
 
 
 def run(args: argparse.Namespace) -> int:
-    import zenoh
 
     from monitor.config import load_rover
     from monitor.demo import free_port
     from monitor.messages import ImuSample, WheelStates
     from monitor.service.runner import client_settings, query_status
-    from monitor.service.transport import matched, zenoh_config
+    from monitor.service.transport import matched, open_session
 
     rover = load_rover("fluffy")
     port = free_port()
@@ -277,7 +276,7 @@ def run(args: argparse.Namespace) -> int:
         send_wheel: dict[float, float] = {}
         send_hop: dict[int, float] = {}
         send_relay: dict[int, float] = {}
-        with zenoh.open(zenoh_config(gen_settings)) as z:
+        with open_session(gen_settings) as z:
             pw = z.declare_publisher(f"{prefix}/wheels")
             pi = z.declare_publisher(f"{prefix}/imu")
             ph = z.declare_publisher("bench/hop")
