@@ -11,7 +11,14 @@ from hypothesis import strategies as st
 from monitor.contact.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from monitor.contact.features import STATS_COLS
 from monitor.contact.model import TwoBranchCNN
-from monitor.contact.readout import ALPHA_CHOICES, ModeReadout, choose_alpha, fit_readout
+from monitor.contact.readout import (
+    ALPHA_CHOICES,
+    ModeReadout,
+    choose_alpha,
+    fit_logistic,
+    fit_readout,
+    release_labels,
+)
 
 MODES = ("driving_wheel", "locked_wheel", "planar_foot")
 
@@ -224,3 +231,156 @@ def test_shipped_readout_recognises_the_modes_of_simulated_impacts() -> None:
         assert names[int(p.argmax())] == imp.spec.mode and float(p.max()) > 0.99
         r = est.predict(imp.ft, imp.imu)
         assert r.level.usable and abs(float(r.D1_m or 0.0) - imp.d1_m) < 2e-3  # a sanity bound, not a score
+
+
+# ----------------------------------------------------------------------------- release branch (v9)
+
+
+def _bimodal(n_per: int, d: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """The clusters above, with a bimodal D2 in the feet: +3 mm where a column's sign says so."""
+    z, y, modes, _ = _clusters(n_per, d, rng)
+    feet = modes != "driving_wheel"
+    branch = feet & (z[:, 4] - z[:, 4].mean() > 0.0)
+    y = y.copy()
+    y[:, 2] = y[:, 2] + 3.0 * branch
+    return z, y, modes, branch
+
+
+def test_release_labels_and_logistic_fit() -> None:
+    d2 = np.array([-10.0, -10.0, -6.0, -9.8])
+    fx = np.array([-20.0, -12.0, -20.0, -20.0])  # F_x / k_x = -10, -6, -10, -10 mm
+    np.testing.assert_array_equal(release_labels(d2, fx, 2000.0), [False, False, True, False])
+    np.testing.assert_array_equal(release_labels(d2, fx, 2000.0, threshold_mm=0.1), [False, False, True, True])
+    with pytest.raises(ValueError, match="stiffness"):
+        release_labels(d2, fx, 0.0)
+    with pytest.raises(ValueError, match="alike"):
+        release_labels(d2, fx[:2], 2000.0)
+    rng = np.random.default_rng(4)
+    u = rng.normal(0.0, 1.0, (400, 3))
+    c = (u @ np.array([2.0, -1.0, 0.0]) + 0.5 + rng.logistic(0.0, 1.0, 400)) > 0.0
+    w, b = fit_logistic(u, c, lam=1e-6)
+    np.testing.assert_allclose(w, [2.0, -1.0, 0.0], atol=0.45)  # maximum likelihood of 400 draws
+    assert abs(b - 0.5) < 0.4
+    w_big, _ = fit_logistic(u, c, lam=1e9)
+    assert np.abs(w_big).max() < 1e-4  # the penalty shrinks the slopes, not the intercept
+    with pytest.raises(ValueError, match="lam"):
+        fit_logistic(u, c, lam=0.0)
+    with pytest.raises(ValueError, match="u \\(n, d\\)"):
+        fit_logistic(u, c[:3])
+
+
+def test_release_branch_fits_the_bimodal_d2_and_matches_the_module() -> None:
+    rng = np.random.default_rng(5)
+    z, y, modes, branch = _bimodal(80, 6, rng)
+    plain = fit_readout(z, y, modes, lam=1e-6)
+    fit = fit_readout(z, y, modes, lam=1e-6, release=branch, release_modes=MODES[1:])
+    assert fit.release and not plain.release
+    k_of = np.repeat(np.arange(3), 80)
+    pred = fit.regressions(z)[np.arange(z.shape[0]), k_of]
+    np.testing.assert_allclose(pred[:, :2], y[:, :2], atol=1e-4)  # H and D1: the plain ridge's
+    feet = modes != "driving_wheel"
+    err = np.abs(pred[:, 2] - y[:, 2])
+    err_plain = np.abs(plain.regressions(z)[np.arange(z.shape[0]), k_of][:, 2] - y[:, 2])
+    assert np.mean(err[feet] <= 0.1) > 0.95 > np.mean(err_plain[feet] <= 0.1)  # the mean of two modes misses both
+    # the driving wheel is not a release mode: its gate is off and both branches are the plain ridge
+    assert fit.gate_b is not None and fit.rel_w is not None and fit.gate_b[0] < -10.0
+    np.testing.assert_allclose(fit.rel_w[0, 0], fit.ridge_w[0, :, 2])
+    np.testing.assert_allclose(fit.rel_w[0, 1], fit.ridge_w[0, :, 2])
+    # a mode with too few rows in one branch keeps the plain ridge
+    few = fit_readout(z, y, modes, release=branch & (np.arange(z.shape[0]) < 165), release_modes=MODES[1:])
+    assert few.gate_b is not None and few.gate_b[1] > -10.0 and few.gate_b[2] < -10.0
+    with pytest.raises(ValueError, match="release"):
+        fit_readout(z, y, modes, release=branch[:5], release_modes=MODES[1:])
+    # the torch module computes the same (standardised target units)
+    ro = ModeReadout(6, 3, release=True)
+    with pytest.raises(ValueError, match="release"):
+        ModeReadout(6, 3).set_fit(fit, np.ones((3, 3)))
+    mean, std = torch.tensor([1.0, -2.0, 3.0]), torch.tensor([2.0, 0.5, 4.0])
+    ro.set_fit(fit, np.ones((3, 3)), mean, std)
+    with torch.no_grad():
+        out = (ro(torch.from_numpy(z).float(), torch.zeros(z.shape[0], 3)) * std + mean).double().numpy()
+    np.testing.assert_allclose(out, pred, rtol=1e-4, atol=2e-3)
+
+
+def test_release_checkpoint_roundtrip_and_metadata(tmp_path) -> None:
+    torch.set_num_threads(1)
+    nf = 24
+    net = TwoBranchCNN(nf, hidden=4, n_stats_cols=STATS_COLS, readout_modes=3, readout_release=True).eval()
+    rng = np.random.default_rng(6)
+    z, y, modes, branch = _bimodal(20, 12 * STATS_COLS, rng)
+    assert net.readout is not None
+    net.readout.set_fit(fit_readout(z, y, modes, release=branch, release_modes=MODES[1:]), np.ones((3, 3)))
+    norm = dict(
+        input_scale=torch.ones(12), input_mean=torch.zeros(12), target_mean=torch.zeros(3), target_std=torch.ones(3)
+    )
+    meta = {
+        "n_features": nf,
+        "hidden": 4,
+        "max_segment": 320,
+        "n_stats_cols": STATS_COLS,
+        "readout_modes": list(MODES),
+        "readout_release": True,
+    }
+    p = tmp_path / "r.safetensors"
+    save_checkpoint(p, net, "two_branch_cnn", meta=meta, **norm)
+    x = torch.from_numpy(rng.normal(0.0, 1.0, (4, 12, nf + STATS_COLS))).float()
+    with torch.no_grad():
+        torch.testing.assert_close(load_checkpoint(p).net(x), net(x))
+    q = tmp_path / "q.safetensors"  # the release buffers without the metadata that names them
+    save_checkpoint(q, net, "two_branch_cnn", meta={k: v for k, v in meta.items() if k != "readout_release"}, **norm)
+    with pytest.raises(CheckpointError, match="tensor names"):
+        load_checkpoint(q)
+    bad = tmp_path / "b.safetensors"
+    save_checkpoint(bad, net, "two_branch_cnn", meta=dict(meta, readout_release="yes"), **norm)
+    with pytest.raises(CheckpointError, match="readout_release"):
+        load_checkpoint(bad)
+
+
+def test_training_plumbs_the_release_branch() -> None:
+    """plan_cnn labels the release rows from D2 and the statistics' F_x at the peak, fits the
+    branch on the feet's folds and records it; the kept net carries it."""
+    from monitor.contact.training import plan_cnn, train_cnns
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(8)
+    n, nf = 180, 24
+    x = rng.normal(0, 0.1, (n, 12, nf + STATS_COLS)).astype(np.float32)
+    modes = np.repeat(np.array(MODES), n // 3)
+    k_of = np.repeat(np.arange(3), n // 3)
+    x[:, :, nf:] = 0.0
+    x[:, 1, nf + 4] = 5.0 * k_of + rng.normal(0.0, 0.3, n)  # the mode shows in a level
+    fx = rng.uniform(-30.0, -5.0, n)
+    x[:, 0, nf + 4] = fx.astype(np.float32)  # F_x at the peak [N]
+    sign = rng.choice([-1.0, 1.0], n) * (1.0 + rng.uniform(0.0, 1.0, n))  # a clear margin
+    x[:, 3, nf + 1] = sign.astype(np.float32)
+    branch = (k_of > 0) & (sign > 0.0)
+    d2_m = fx / 2000.0 + 3e-3 * branch
+    y = np.stack([np.full(n, 5e-3), np.full(n, -1e-2), d2_m], axis=1)
+    plan = plan_cnn(
+        x,
+        y,
+        folds=3,
+        epochs=2,
+        patience=2,
+        hidden=4,
+        seed=0,
+        n_stats_cols=STATS_COLS,
+        modes=list(modes),
+        readout=True,
+        release_stiffness_n_m=2000.0,
+        release_modes=MODES[1:],
+    )
+    res = train_cnns([plan], workers=1, progress=False)[0]
+    rec = res.readout
+    assert rec is not None and rec["release"]["modes"] == list(MODES[1:])
+    assert rec["release"]["train_rows_by_mode"] == {m: int(np.sum(branch[modes == m])) for m in MODES[1:]}
+    for m in MODES[1:]:
+        assert min(rec["release"]["val_gate_accuracy_by_mode"][m]) == 1.0
+        assert rec["alpha"][m][2] == 1.0 and rec["val_within_1mm_chosen"][m][2] == 1.0
+    net = res.net
+    assert isinstance(net, TwoBranchCNN) and net.readout is not None and net.readout.release
+    xt = torch.from_numpy(x / res.input_scale.numpy()[None, :, None])
+    with torch.no_grad():
+        pred = (net(xt) * res.target_std + res.target_mean).numpy() / 1000.0
+    feet = k_of > 0
+    assert np.all(np.abs(pred[feet, 2] - d2_m[feet]) < 2e-4)

@@ -4,7 +4,8 @@ A checkpoint holds the network's tensors plus the normalisation tensors ``norm.*
 (input scale, target mean/std), and string metadata: format version, architecture
 (``kind``, ``n_features``, ``hidden``, ``max_segment``, optionally ``n_stats_cols`` and
 ``stats_hidden`` for the segment-statistics sub-pipeline, ``readout_modes`` (the mode names)
-for the mode-gated linear readout), training summary, and
+for the mode-gated linear readout, ``readout_release`` (bool) for its release branch),
+training summary, and
 ``sha256`` over the tensors (names, dtypes, shapes, bytes). :func:`load_checkpoint`
 refuses a file that is not safetensors, whose hash does not match (tampered), or whose
 tensors do not fit the architecture its metadata names (wrong shape).
@@ -70,12 +71,16 @@ def _build(kind: str, meta: Mapping[str, Any]) -> torch.nn.Module:
             raise CheckpointError(f"readout_modes must be a list of mode names, got {readout!r}")
         if readout and not n_stats:
             raise CheckpointError("a readout needs the segment statistics (n_stats_cols > 0)")
+        release = meta.get("readout_release", False)
+        if not isinstance(release, bool) or (release and not readout):
+            raise CheckpointError(f"readout_release must be a boolean (true only with readout_modes), got {release!r}")
         return TwoBranchCNN(
             int(meta["n_features"]),
             hidden=int(meta["hidden"]),
             n_stats_cols=n_stats,
             stats_hidden=int(meta.get("stats_hidden", 64)),
             readout_modes=len(readout),
+            readout_release=release,
         )
     if kind == "ref27":
         return Ref27Net(hidden=int(meta["hidden"]))

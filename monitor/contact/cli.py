@@ -82,6 +82,7 @@ def train_models(
     final_refit: bool = True,
     readout: bool = True,
     readout_lambda: float | None = None,
+    release: bool = True,
 ) -> dict[str, Any]:
     """Train the normal-terrain and millet nets (+ the ref. [27] baseline on driving-wheel data).
 
@@ -91,7 +92,8 @@ def train_models(
     both can be scored on the test split by ``slipmon contact evaluate``. With ``readout`` (the
     default; needs the statistics and more than one fold) both carry the mode-gated linear
     readout of :mod:`monitor.contact.readout`, its blend weights chosen on the validation folds
-    (``training.json``: ``nets.<net>.readout``).
+    (``training.json``: ``nets.<net>.readout``); with ``release`` (the default) the readout has
+    the release branch of the feet's D2 (k_x from the wheel-leg config; docs/contact.md).
     """
     import numpy as np
     import torch
@@ -137,6 +139,7 @@ def train_models(
         "final_refit": final_refit,
         "readout": readout,
         "readout_lambda": lam if readout else None,
+        "readout_release": bool(readout and release),
         "nets": {},
     }
     prepared: list[dict[str, Any]] = []
@@ -186,6 +189,8 @@ def train_models(
             modes=list(modes[tr]),
             readout=readout,
             readout_lambda=lam,
+            release_stiffness_n_m=leg.leg_stiffness_x_n_m if readout and release else None,
+            release_modes=("planar_foot", "locked_wheel"),
         )
         prepared.append(
             {
@@ -229,6 +234,7 @@ def train_models(
         }
         if res.readout is not None:
             meta["readout_modes"] = list(res.readout["modes"])
+            meta["readout_release"] = "release" in res.readout
         kept = [(out, res.net, {**meta, "final_refit": res.refit is not None})]
         if res.refit is not None:
             meta["refit_epochs"] = res.refit["epochs"]
@@ -530,6 +536,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         final_refit=args.final_refit,
         readout=args.readout,
         readout_lambda=args.readout_lambda,
+        release=args.release,
         wheel_leg=args.wheel_leg,
         limit=args.limit,
         max_segment=args.max_segment,
@@ -678,6 +685,13 @@ def register(sub: Any) -> None:
     t.add_argument(
         "--readout-lambda", type=positive_float, default=None,
         help="the readout's ridge penalty (default: READOUT_LAMBDA, 0.1)",
+    )
+    t.add_argument(
+        "--release",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="give the readout the release branch of the feet's stable slippage D2 (default: on; "
+        "--no-release: v8's readout)",
     )
     t.add_argument("--wheel-leg", default=None, help="wheel-leg TOML whose sensor noise the augmentation uses")
     t.add_argument("--limit", type=positive_int, default=None, help="train on a random subset of this many impacts")

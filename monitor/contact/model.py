@@ -102,7 +102,8 @@ class TwoBranchCNN(nn.Module):
     (default 0: the paper's network exactly) adds the statistics sub-pipeline;
     ``readout_modes`` (default 0: none; needs the statistics) adds the mode-gated linear
     readout for that many motion modes (its buffers are zero, i.e. the CNN alone, until
-    :meth:`~monitor.contact.readout.ModeReadout.set_fit`).
+    :meth:`~monitor.contact.readout.ModeReadout.set_fit`); ``readout_release`` gives it the
+    release branch of the feet's D2 (:class:`~monitor.contact.readout.ModeReadout`).
     """
 
     def __init__(
@@ -113,6 +114,7 @@ class TwoBranchCNN(nn.Module):
         stats_hidden: int = 64,
         branch_dropout: float = 0.0,
         readout_modes: int = 0,
+        readout_release: bool = False,
     ) -> None:
         super().__init__()
         if not 0.0 <= branch_dropout < 1.0:
@@ -136,7 +138,9 @@ class TwoBranchCNN(nn.Module):
         self.head = nn.Linear(2 * hidden + self.stats_hidden, 3)
         self.readout_modes = int(readout_modes)
         self.readout: ModeReadout | None = (
-            ModeReadout(12 * self.n_stats_cols, self.readout_modes) if self.readout_modes else None
+            ModeReadout(12 * self.n_stats_cols, self.readout_modes, release=readout_release)
+            if self.readout_modes
+            else None
         )
 
     @property

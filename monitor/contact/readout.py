@@ -13,7 +13,22 @@ and parameter by weights ``alpha`` chosen on the validation folds:
     y = y_cnn + sum_m P(m | z) * alpha[m] * (ridge_m(z) - y_cnn)
 
 with z the standardised statistics and P(m | z) the LDA posterior. Everything is fitted on
-the training rows only; no iteration, no randomness (:func:`fit_readout`).
+the training rows only, without randomness (:func:`fit_readout`).
+
+**Release branch (v9, the feet's stable slippage).** A foot's D2 is, by the leg's compliance,
+the release of the sole from its held position: D2 = (F_x(state 2) - F_x(state 3)) / (k_x cos
+alpha) with F_x the world-horizontal soil force and k_x the leg's horizontal stiffness (exact in
+the simulator, docs/accuracy.md). Where state 3 is the loss of contact, F_x(state 3) = 0 and D2
+is the force at the peak over k_x; on an uphill grade with a cohesive soil the world-vertical
+soil force can reach zero a fraction of a millisecond *before* the contact is lost, while the
+cohesion still holds the sole a few millimetres short of its released position, and the
+ground truth's state 3 falls there or not depending on where its 800 Hz samples fall. The
+remainder B = D2 - F_x(peak) / k_x is therefore bimodal (0, or ~1.4-4.5 mm); a least-squares
+fit predicts the mean and misses both. With ``release`` labels (:func:`release_labels`: B >
+``RELEASE_THRESHOLD_MM``) a mode of ``release_modes`` gets a logistic gate on z (ridge-penalised
+Newton iterations, :func:`fit_logistic`) and one D2 ridge per branch; its D2 is the ridge of the
+more probable branch (the mode of the conditional distribution, which is what "within 1 mm"
+rewards).
 """
 
 from __future__ import annotations
@@ -34,12 +49,21 @@ __all__ = [
     "ReadoutFit",
     "ModeReadout",
     "fit_readout",
+    "fit_logistic",
+    "release_labels",
     "choose_alpha",
+    "RELEASE_THRESHOLD_MM",
+    "RELEASE_GATE_LAMBDA",
+    "RELEASE_MIN_ROWS",
 ]
 
 READOUT_LAMBDA = 0.1  # ridge penalty on per-mode standardised inputs (chosen on validation folds)
 LDA_SHRINKAGE = 1e-3  # covariance shrinkage toward a scaled identity (LDA)
 ALPHA_CHOICES: tuple[float, ...] = (0.0, 0.5, 1.0)  # the readout's blend weights tried per mode and parameter
+RELEASE_THRESHOLD_MM = 0.5  # release label: D2 - F_x(peak) / k_x above this (half the 1 mm tolerance)
+RELEASE_GATE_LAMBDA = 1.0  # ridge penalty of the release gate's logistic regression (standardised inputs)
+RELEASE_MIN_ROWS = 10  # a mode gets the release branch only with this many training rows in each branch
+_GATE_OFF = -50.0  # the gate's bias where a mode has no release branch (branch 0 always)
 
 
 @dataclass(frozen=True)
@@ -48,7 +72,10 @@ class ReadoutFit:
 
     ``lda_w`` (M, d), ``lda_b`` (M,): discriminant functions of z; ``ridge_w`` (M, d, 3),
     ``ridge_b`` (M, 3): per-mode regressions of the standardised targets on z; ``modes``:
-    the mode names in that order.
+    the mode names in that order. With the release branch (else None): ``gate_w`` (M, d),
+    ``gate_b`` (M,): logit of the release branch; ``rel_w`` (M, 2, d), ``rel_b`` (M, 2): the
+    D2 regression of each branch (modes without the branch: both = ``ridge_w[:, :, 2]``, gate
+    bias ``_GATE_OFF``).
     """
 
     modes: tuple[str, ...]
@@ -56,6 +83,76 @@ class ReadoutFit:
     lda_b: NDArray[np.float64]
     ridge_w: NDArray[np.float64]
     ridge_b: NDArray[np.float64]
+    gate_w: NDArray[np.float64] | None = None
+    gate_b: NDArray[np.float64] | None = None
+    rel_w: NDArray[np.float64] | None = None
+    rel_b: NDArray[np.float64] | None = None
+
+    @property
+    def release(self) -> bool:
+        """Whether the fit has the release branch."""
+        return self.gate_w is not None
+
+    def regressions(self, z: NDArray[np.floating]) -> NDArray[np.float64]:
+        """(n, d) -> (n, M, 3): every mode's regression of the targets (the release branch's
+        D2 where the fit has it; numpy float64, the formula of :class:`ModeReadout`)."""
+        zz = np.asarray(z, dtype=np.float64)
+        out: NDArray[np.float64] = np.einsum("bd,mdk->bmk", zz, self.ridge_w) + self.ridge_b
+        if self.gate_w is not None and self.gate_b is not None and self.rel_w is not None and self.rel_b is not None:
+            g = zz @ self.gate_w.T + self.gate_b  # (n, M)
+            r = np.einsum("bd,mkd->bmk", zz, self.rel_w) + self.rel_b  # (n, M, 2)
+            out[:, :, 2] = np.where(g > 0.0, r[:, :, 1], r[:, :, 0])
+        return out
+
+
+def release_labels(
+    d2_mm: NDArray[np.floating],
+    fx_peak_n: NDArray[np.floating],
+    stiffness_x_n_m: float,
+    threshold_mm: float = RELEASE_THRESHOLD_MM,
+) -> NDArray[np.bool_]:
+    """Training labels of the release branch: ``D2 - F_x(peak) / k_x > threshold_mm``.
+
+    ``d2_mm`` (n,): true stable slippage [mm]; ``fx_peak_n`` (n,): the tared F_x at the detected
+    state 2 [N] (the statistics' value at the peak); ``stiffness_x_n_m``: the leg's horizontal
+    stiffness [N/m] (``leg_stiffness_x_n_m`` of the wheel-leg config).
+    """
+    d = np.asarray(d2_mm, dtype=np.float64)
+    f = np.asarray(fx_peak_n, dtype=np.float64)
+    if d.shape != f.shape or d.ndim != 1:
+        raise ValueError(f"d2_mm and fx_peak_n must be (n,) alike, got {d.shape}, {f.shape}")
+    if not stiffness_x_n_m > 0.0:
+        raise ValueError(f"stiffness_x_n_m must be > 0, got {stiffness_x_n_m}")
+    out: NDArray[np.bool_] = (d - f / stiffness_x_n_m * 1e3) > threshold_mm
+    return out
+
+
+def fit_logistic(
+    u: NDArray[np.floating], c: NDArray[np.bool_], lam: float = RELEASE_GATE_LAMBDA, iterations: int = 50
+) -> tuple[NDArray[np.float64], float]:
+    """Ridge-penalised logistic regression by Newton's method (IRLS): P(c | u) = sigmoid(u w + b).
+
+    ``u`` (n, d) standardised inputs, ``c`` (n,) labels; the intercept is not penalised.
+    Deterministic; stops when the step is below 1e-10. Returns (w (d,), b).
+    """
+    uu = np.asarray(u, dtype=np.float64)
+    cc = np.asarray(c, dtype=np.float64)
+    if uu.ndim != 2 or cc.shape != (uu.shape[0],):
+        raise ValueError(f"u (n, d) and c (n,) needed, got {uu.shape}, {cc.shape}")
+    if not lam > 0.0:
+        raise ValueError(f"lam must be > 0, got {lam}")
+    a = np.concatenate([np.ones((uu.shape[0], 1)), uu], axis=1)
+    pen = lam * np.eye(a.shape[1])
+    pen[0, 0] = 0.0
+    w = np.zeros(a.shape[1])
+    for _ in range(iterations):
+        p = 1.0 / (1.0 + np.exp(-np.clip(a @ w, -50.0, 50.0)))
+        hess = a.T @ (a * (p * (1.0 - p))[:, None]) + pen
+        step = np.linalg.solve(hess + 1e-12 * np.eye(a.shape[1]), a.T @ (p - cc) + pen @ w)
+        w -= step
+        if float(np.max(np.abs(step))) < 1e-10:
+            break
+    return w[1:], float(w[0])
 
 
 def fit_readout(
@@ -66,8 +163,12 @@ def fit_readout(
     lam: float = READOUT_LAMBDA,
     shrinkage: float = LDA_SHRINKAGE,
     mode_names: Sequence[str] | None = None,
+    release: NDArray[np.bool_] | None = None,
+    release_modes: Sequence[str] = (),
+    release_lambda: float = RELEASE_GATE_LAMBDA,
 ) -> ReadoutFit:
-    """Fit the LDA mode gate and one ridge regression per mode, in closed form.
+    """Fit the LDA mode gate and one ridge regression per mode, in closed form (and, with
+    ``release``, the release branch of the modes in ``release_modes``).
 
     Parameters
     ----------
@@ -85,6 +186,11 @@ def fit_readout(
         ``trace / d`` times the identity (well-posed with constant columns).
     mode_names : sequence of str, optional
         The modes in output order (default: sorted); each needs at least 2 rows.
+    release : (n,) bool array, optional
+        Release labels (:func:`release_labels`); given, the fit has the release branch: a mode
+        of ``release_modes`` with at least ``RELEASE_MIN_ROWS`` rows in each branch gets the
+        logistic gate (penalty ``release_lambda``) and a D2 ridge per branch, the other modes
+        the plain D2 ridge in both branches.
     """
     zz = np.asarray(z, dtype=np.float64)
     yy = np.asarray(y, dtype=np.float64)
@@ -104,6 +210,11 @@ def fit_readout(
     ridge_w = np.zeros((len(names), d, 3))
     ridge_b = np.zeros((len(names), 3))
     prior = np.zeros(len(names))
+    rel_arr = None if release is None else np.asarray(release, dtype=bool)
+    if rel_arr is not None and rel_arr.shape != (n,):
+        raise ValueError(f"release: expected ({n},) labels, got {rel_arr.shape}")
+    gate_w, gate_b = np.zeros((len(names), d)), np.full(len(names), _GATE_OFF)
+    rel_w, rel_b = np.zeros((len(names), 2, d)), np.zeros((len(names), 2))
     for k, name in enumerate(names):
         rows = m_arr == name
         if int(rows.sum()) < 2:
@@ -118,13 +229,32 @@ def fit_readout(
         w = np.linalg.solve(u.T @ u + lam * np.eye(d), u.T @ (ym - ym.mean(axis=0)))
         ridge_w[k] = w / sd[:, None]
         ridge_b[k] = ym.mean(axis=0) - cents[k] @ ridge_w[k]
+        rel_w[k] = ridge_w[k][:, 2][None, :]
+        rel_b[k] = ridge_b[k, 2]
+        if rel_arr is None or name not in release_modes:
+            continue
+        cm = rel_arr[rows]
+        if min(int(cm.sum()), int((~cm).sum())) < RELEASE_MIN_ROWS:
+            continue
+        gw, gb = fit_logistic(u, cm, release_lambda)
+        gate_w[k] = gw / sd
+        gate_b[k] = gb - float(cents[k] @ gate_w[k])
+        for br, sel in enumerate((~cm, cm)):
+            ub, yb = u[sel], ym[sel, 2]
+            ub_mean = ub.mean(axis=0)
+            uc = ub - ub_mean
+            wb = np.linalg.solve(uc.T @ uc + lam * np.eye(d), uc.T @ (yb - yb.mean()))
+            rel_w[k, br] = wb / sd
+            rel_b[k, br] = float(yb.mean() - ub_mean @ wb) - float(cents[k] @ rel_w[k, br])
     if int(sum(np.sum(m_arr == nm) for nm in names)) != n:
         raise ValueError(f"modes: rows of modes other than {names}")
     cov = resid.T @ resid / n
     cov = (1.0 - shrinkage) * cov + shrinkage * (np.trace(cov) / d) * np.eye(d)
     prec_c = np.linalg.solve(cov, cents.T).T  # (M, d): Sigma^-1 mu_m
     lda_b = -0.5 * np.sum(prec_c * cents, axis=1) + np.log(prior)
-    return ReadoutFit(names, prec_c, lda_b, ridge_w, ridge_b)
+    if rel_arr is None:
+        return ReadoutFit(names, prec_c, lda_b, ridge_w, ridge_b)
+    return ReadoutFit(names, prec_c, lda_b, ridge_w, ridge_b, gate_w, gate_b, rel_w, rel_b)
 
 
 def choose_alpha(
@@ -154,7 +284,9 @@ class ModeReadout(nn.Module):
     """The readout as network buffers (hashed and shape-checked with the weights).
 
     ``forward(z, y_cnn)``: z (B, d) standardised statistics, y_cnn (B, 3) the CNN's output
-    (standardised targets) -> the blended output (B, 3), same units.
+    (standardised targets) -> the blended output (B, 3), same units. ``release``: with the
+    release branch's buffers (``gate_w`` (M, d), ``gate_b`` (M,), ``rel_w`` (M, 2, d), ``rel_b``
+    (M, 2)); a mode's D2 regression is then that of the branch its gate's logit picks.
     """
 
     lda_w: torch.Tensor
@@ -162,16 +294,26 @@ class ModeReadout(nn.Module):
     ridge_w: torch.Tensor
     ridge_b: torch.Tensor
     alpha: torch.Tensor
+    gate_w: torch.Tensor
+    gate_b: torch.Tensor
+    rel_w: torch.Tensor
+    rel_b: torch.Tensor
 
-    def __init__(self, n_in: int, n_modes: int = 3) -> None:
+    def __init__(self, n_in: int, n_modes: int = 3, release: bool = False) -> None:
         super().__init__()
         if n_in < 1 or n_modes < 1:
             raise ValueError(f"n_in and n_modes must be >= 1, got {n_in}, {n_modes}")
+        self.release = bool(release)
         self.register_buffer("lda_w", torch.zeros(n_modes, n_in))
         self.register_buffer("lda_b", torch.zeros(n_modes))
         self.register_buffer("ridge_w", torch.zeros(n_modes, n_in, 3))
         self.register_buffer("ridge_b", torch.zeros(n_modes, 3))
         self.register_buffer("alpha", torch.zeros(n_modes, 3))  # 0: the CNN alone
+        if self.release:
+            self.register_buffer("gate_w", torch.zeros(n_modes, n_in))
+            self.register_buffer("gate_b", torch.full((n_modes,), _GATE_OFF))
+            self.register_buffer("rel_w", torch.zeros(n_modes, 2, n_in))
+            self.register_buffer("rel_b", torch.zeros(n_modes, 2))
 
     def set_fit(
         self,
@@ -193,6 +335,8 @@ class ModeReadout(nn.Module):
             )
         if not np.all((a >= 0.0) & (a <= 1.0)):
             raise ValueError("alpha must be in [0, 1]")
+        if fit.release != self.release:
+            raise ValueError(f"readout fit release={fit.release} does not fit a module with release={self.release}")
         rw = torch.from_numpy(fit.ridge_w).float()
         rb = torch.from_numpy(fit.ridge_b).float()
         if target_mean is not None and target_std is not None:
@@ -203,6 +347,18 @@ class ModeReadout(nn.Module):
         self.ridge_w.copy_(rw)
         self.ridge_b.copy_(rb)
         self.alpha.copy_(torch.from_numpy(a).float())
+        if self.release and fit.gate_w is not None and fit.gate_b is not None:
+            if fit.rel_w is None or fit.rel_b is None:  # pragma: no cover - fit_readout sets all four
+                raise ValueError("readout fit: incomplete release branch")
+            qw = torch.from_numpy(fit.rel_w).float()
+            qb = torch.from_numpy(fit.rel_b).float()
+            if target_mean is not None and target_std is not None:
+                qw = qw / target_std[2]
+                qb = (qb - target_mean[2]) / target_std[2]
+            self.gate_w.copy_(torch.from_numpy(fit.gate_w).float())
+            self.gate_b.copy_(torch.from_numpy(fit.gate_b).float())
+            self.rel_w.copy_(qw)
+            self.rel_b.copy_(qb)
 
     def mode_posterior(self, z: torch.Tensor) -> torch.Tensor:
         """(B, d) -> (B, M) LDA posterior of the motion modes."""
@@ -211,12 +367,21 @@ class ModeReadout(nn.Module):
     def forward(self, z: torch.Tensor, y_cnn: torch.Tensor) -> torch.Tensor:
         m = self.lda_w.shape[0]
         # one matrix product gives the discriminants and every mode's regression (the
-        # concatenated buffers fold into one constant when the estimator freezes the network)
-        w_all = torch.cat([self.lda_w.T, self.ridge_w.permute(1, 0, 2).reshape(-1, 3 * m)], dim=1)
-        b_all = torch.cat([self.lda_b, self.ridge_b.reshape(-1)])
-        h = torch.addmm(b_all, z, w_all)
+        # concatenated buffers fold into one constant when the estimator freezes the network),
+        # with the release branch's gate logits and branch regressions appended
+        cols = [self.lda_w.T, self.ridge_w.permute(1, 0, 2).reshape(-1, 3 * m)]
+        bias = [self.lda_b, self.ridge_b.reshape(-1)]
+        if self.release:
+            cols += [self.gate_w.T, self.rel_w.permute(2, 0, 1).reshape(-1, 2 * m)]
+            bias += [self.gate_b, self.rel_b.reshape(-1)]
+        h = torch.addmm(torch.cat(bias), z, torch.cat(cols, dim=1))
         p = torch.softmax(h[:, :m], dim=1)  # (B, M) LDA posterior
-        ridge = h[:, m:].reshape(-1, m, 3)  # (B, M, 3)
+        ridge = h[:, m : 4 * m].reshape(-1, m, 3)  # (B, M, 3)
+        if self.release:
+            g = h[:, 4 * m : 5 * m]  # (B, M) release logits
+            r = h[:, 5 * m : 7 * m].reshape(-1, m, 2)  # (B, M, 2) the two branches' D2
+            d2 = torch.where(g > 0.0, r[:, :, 1], r[:, :, 0])
+            ridge = torch.cat([ridge[:, :, :2], d2.unsqueeze(2)], dim=2)
         w = p.unsqueeze(2) * self.alpha  # (B, M, 3)
         out: torch.Tensor = y_cnn * (1.0 - w.sum(dim=1)) + (w * ridge).sum(dim=1)
         return out

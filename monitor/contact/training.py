@@ -35,7 +35,15 @@ from monitor.contact.features import (
     tare_window,
 )
 from monitor.contact.model import Ref27Net, TwoBranchCNN
-from monitor.contact.readout import ALPHA_CHOICES, LDA_SHRINKAGE, READOUT_LAMBDA, choose_alpha, fit_readout
+from monitor.contact.readout import (
+    ALPHA_CHOICES,
+    LDA_SHRINKAGE,
+    READOUT_LAMBDA,
+    RELEASE_THRESHOLD_MM,
+    choose_alpha,
+    fit_readout,
+    release_labels,
+)
 
 __all__ = [
     "FeatureSet",
@@ -388,6 +396,8 @@ def plan_cnn(
     modes: Sequence[str] | None = None,
     readout: bool = False,
     readout_lambda: float = READOUT_LAMBDA,
+    release_stiffness_n_m: float | None = None,
+    release_modes: Sequence[str] = (),
 ) -> CnnPlan:
     """The k-fold jobs training the two-branch CNN on ``x`` (n, 12, N) -> ``y_m`` (n, 3) [m].
 
@@ -423,6 +433,11 @@ def plan_cnn(
     best mean validation fraction within 1 mm (:func:`~monitor.contact.readout.choose_alpha`) is
     kept, and the kept networks get the readout fitted on their own training rows (the refit:
     all rows). The record is :attr:`TrainResult.readout`.
+
+    ``release_stiffness_n_m`` (with ``readout``): the leg's horizontal stiffness k_x [N/m]; the
+    readout then gets the release branch for the modes in ``release_modes`` (the feet),
+    labelled by :func:`~monitor.contact.readout.release_labels` from the true D2 and the
+    statistics' tared F_x at the detected peak (channel 0, column 4 of the statistics).
     """
     if loss not in ("std", "mm"):
         raise ValueError(f"loss must be 'std' or 'mm', got {loss!r}")
@@ -446,6 +461,10 @@ def plan_cnn(
     mode_arr = None if modes is None else np.asarray(modes)
     if readout and (mode_arr is None or not n_stats_cols or only_folds is not None or folds < 2):
         raise ValueError("readout needs modes, n_stats_cols > 0, folds >= 2 and all folds")
+    rel = None
+    if readout and release_stiffness_n_m is not None:
+        rel = release_labels(y_m[:, 2] * 1e3, x[:, 0, n_det + 4].astype(np.float64), float(release_stiffness_n_m))
+    rel_modes = tuple(str(m) for m in release_modes)
     common = {
         "n_features": int(n_det),
         "n_stats_cols": int(n_stats_cols),
@@ -515,16 +534,21 @@ def plan_cnn(
         res.fold_best_net = res.net
         alpha = None
         if readout and mode_arr is not None:
-            alpha, res.readout = _choose_readout(splits, outs, xt, y_mm, mode_arr, common, readout_lambda)
+            alpha, res.readout = _choose_readout(
+                splits, outs, xt, y_mm, mode_arr, common, readout_lambda, rel, rel_modes
+            )
+            tr_best = splits[res.best_fold][0]
             res.fold_best_net = res.net = _with_readout(
                 res.net,
-                xt[splits[res.best_fold][0]],
-                y_mm[splits[res.best_fold][0]],
-                mode_arr[splits[res.best_fold][0]],
+                xt[tr_best],
+                y_mm[tr_best],
+                mode_arr[tr_best],
                 common,
                 readout_lambda,
                 alpha,
                 res.readout["modes"],
+                None if rel is None else rel[tr_best],
+                rel_modes,
             )
         if refit_out is not None:
             job = refit(outs)
@@ -536,7 +560,9 @@ def plan_cnn(
             net.eval()
             res.net = net
             if alpha is not None and mode_arr is not None and res.readout is not None:
-                res.net = _with_readout(net, xt, y_mm, mode_arr, common, readout_lambda, alpha, res.readout["modes"])
+                res.net = _with_readout(
+                    net, xt, y_mm, mode_arr, common, readout_lambda, alpha, res.readout["modes"], rel, rel_modes
+                )
             res.refit = {
                 "epochs": int(job["stop_after"]),
                 "schedule_epochs": int(job["epochs"]),
@@ -566,7 +592,7 @@ def _readout_predict(fit: Any, z: NDArray[np.float64], y_cnn: NDArray[np.float64
     logits = z @ fit.lda_w.T + fit.lda_b
     p = np.exp(logits - logits.max(axis=1, keepdims=True))
     p /= p.sum(axis=1, keepdims=True)
-    ridge = np.einsum("bd,mdk->bmk", z, fit.ridge_w) + fit.ridge_b
+    ridge = fit.regressions(z)
     w = p[:, :, None] * np.asarray(alpha, dtype=float)[None]
     out: NDArray[np.float64] = y_cnn + (w * (ridge - y_cnn[:, None, :])).sum(axis=1)
     return out
@@ -580,6 +606,8 @@ def _choose_readout(
     mode_arr: NDArray[Any],
     common: dict[str, Any],
     lam: float,
+    release: NDArray[np.bool_] | None = None,
+    release_modes: Sequence[str] = (),
 ) -> tuple[NDArray[np.float64], dict[str, Any]]:
     """Blend weights per mode and parameter from the folds' validation rows, and their record."""
     names = tuple(sorted(set(mode_arr.tolist())))
@@ -589,8 +617,24 @@ def _choose_readout(
     within = np.zeros((len(splits), n_a, n_m, 3))
     mae = np.zeros_like(within)
     gate = []
+    rel_acc: dict[str, list[float]] = {m: [] for m in names}
     for k, ((tr, va), out) in enumerate(zip(splits, outs, strict=True)):
-        fit = fit_readout(z_all[tr], y_all[tr], mode_arr[tr], lam=lam, shrinkage=LDA_SHRINKAGE, mode_names=names)
+        fit = fit_readout(
+            z_all[tr],
+            y_all[tr],
+            mode_arr[tr],
+            lam=lam,
+            shrinkage=LDA_SHRINKAGE,
+            mode_names=names,
+            release=None if release is None else release[tr],
+            release_modes=release_modes,
+        )
+        if release is not None and fit.gate_w is not None and fit.gate_b is not None:
+            g = z_all[va] @ fit.gate_w.T + fit.gate_b
+            for im, m in enumerate(names):
+                rows = mode_arr[va] == m
+                if rows.any() and m in release_modes:
+                    rel_acc[m].append(float(np.mean((g[rows, im] > 0.0) == release[va][rows])))
         y_cnn = y_all[va] + np.asarray(out[4], dtype=np.float64)  # the fold's signed residuals
         logits = z_all[va] @ fit.lda_w.T + fit.lda_b
         gate.append(float(np.mean(np.asarray(names)[np.argmax(logits, axis=1)] == mode_arr[va])))
@@ -618,6 +662,13 @@ def _choose_readout(
         "val_within_1mm_chosen": {m: chosen[i].tolist() for i, m in enumerate(names)},
         "val_gate_accuracy": gate,
     }
+    if release is not None:
+        record["release"] = {
+            "modes": [m for m in names if m in release_modes],
+            "threshold_mm": RELEASE_THRESHOLD_MM,
+            "train_rows_by_mode": {m: int(np.sum(release[mode_arr == m])) for m in names if m in release_modes},
+            "val_gate_accuracy_by_mode": {m: v for m, v in rel_acc.items() if v},
+        }
     return alpha, record
 
 
@@ -630,12 +681,21 @@ def _with_readout(
     lam: float,
     alpha: NDArray[np.float64],
     names: Sequence[str],
+    release: NDArray[np.bool_] | None = None,
+    release_modes: Sequence[str] = (),
 ) -> TwoBranchCNN:
     """A copy of ``net`` with the readout fitted on these (training) rows and the blend weights."""
     fit = fit_readout(
-        _stats_z(xt, common), y_mm.double().numpy(), modes, lam=lam, shrinkage=LDA_SHRINKAGE, mode_names=names
+        _stats_z(xt, common),
+        y_mm.double().numpy(),
+        modes,
+        lam=lam,
+        shrinkage=LDA_SHRINKAGE,
+        mode_names=names,
+        release=release,
+        release_modes=release_modes,
     )
-    out = _make_cnn(common, readout_modes=len(names))
+    out = _make_cnn(common, readout_modes=len(names), readout_release=release is not None)
     out.load_state_dict(net.state_dict(), strict=False)
     if out.readout is None:  # pragma: no cover - readout_modes > 0 builds it
         raise RuntimeError("no readout module")
@@ -695,7 +755,7 @@ def _finish_cnn(
     return res
 
 
-def _make_cnn(job: dict[str, Any], readout_modes: int = 0) -> TwoBranchCNN:
+def _make_cnn(job: dict[str, Any], readout_modes: int = 0, readout_release: bool = False) -> TwoBranchCNN:
     net = TwoBranchCNN(
         int(job["n_features"]),
         hidden=int(job["hidden"]),
@@ -703,6 +763,7 @@ def _make_cnn(job: dict[str, Any], readout_modes: int = 0) -> TwoBranchCNN:
         stats_hidden=int(job.get("stats_hidden", 64)),
         branch_dropout=float(job.get("branch_dropout", 0.0)),
         readout_modes=readout_modes,
+        readout_release=readout_release,
     )
     if net.n_stats_cols:
         net.set_stats_normalisation(job["stats_mean"], job["stats_std"])
