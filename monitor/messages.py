@@ -48,7 +48,7 @@ LIMITS: dict[str, float] = {
     "stamp_s": 1e10,          # s: Unix time (1.7e9 now) or time since boot; ns fit in uint64
     "rate_rad_s": 1e3,        # wheel rate: ~9500 rpm
     "counts": 2.0 ** 53,      # cumulative encoder counts: integers exact in a float64
-    "steer_rad": 2 * math.pi,  # steering angle: one turn either way
+    "steer_rad": 1e3,  # steering angle: unwrapped multi-turn encoders allowed (only cos/sin are used)
     "current_a": 1e4,         # motor current
     "gyro_rad_s": 1e3,        # body rates
     "accel_m_s2": 1e5,        # specific force (~10^4 g)

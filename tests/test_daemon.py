@@ -99,7 +99,9 @@ def test_malformed_payloads_are_rejected_and_counted(payload, reason):
     tr.publish("rover/wheels", payload)
     pump(d)
     rej = d.snapshot("inputs")["inputs"]["wheels"]["rejected"]
-    assert rej.get(reason, 0) == 1, rej
+    # counted under the field (and what is wrong with it, without the values)
+    assert sum(n for r, n in rej.items() if r == reason or r.startswith(reason + ":")) == 1, rej
+    assert not any(ch.isdigit() for r in rej for ch in r.replace("#", "")), rej
     drive(d, tr, clock, n=3)  # and it keeps running
     assert aws(tr, Keys("rover"))[-1]["state"] == "GRIPPING"
 

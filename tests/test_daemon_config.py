@@ -192,7 +192,7 @@ def test_client_tools_use_the_files_mode_and_connect(tmp_path):
     r = resolved(client_settings(["tcp/127.0.0.1:17464"], str(f)))
     assert r["mode"] == "client" and r["connect"] == ["tcp/127.0.0.1:17464"]
     r = resolved(client_settings(None))
-    assert r["mode"] == "peer" and r["connect"] == ["tcp/127.0.0.1:7447"] and r["listen"] == [] and not r["multicast"]
+    assert r["mode"] == "client" and r["connect"] == ["tcp/127.0.0.1:7447"] and r["listen"] == [] and not r["multicast"]
 
 
 def test_zenoh_config_errors_are_one_line_config_errors(tmp_path):
@@ -214,3 +214,16 @@ def test_a_top_level_key_below_the_cameras_table_gets_a_hint(tmp_path):
     (tmp_path / "d.toml").write_text('[cameras]\nfl = "fl.toml"\nlegs = ["leg0"]\n')
     with pytest.raises(ConfigError, match=r"cameras: .*legs belong\(s\) above the first \[table\] header"):
         load_daemon_config(tmp_path / "d.toml")
+
+
+def test_a_tls_config_file_next_to_tcp_endpoints_is_warned_about():
+    """The shipped TLS file with the shipped tcp/ listen (uncommenting config_file in daemon.toml)
+    would run unencrypted and unauthenticated: tls_mismatch says so; daemon-tls.toml is consistent."""
+    from monitor.service.transport import tls_mismatch
+
+    tls_file = str(SHIPPED.parent / "zenoh" / "tls-acl.json5")
+    plain = replace(load_daemon_config(SHIPPED).zenoh, config_file=tls_file)
+    msg = tls_mismatch(plain)
+    assert msg is not None and "tcp/127.0.0.1:7447" in msg and "neither encrypted nor authenticated" in msg
+    assert tls_mismatch(load_daemon_config(SHIPPED.parent / "daemon-tls.toml").zenoh) is None
+    assert tls_mismatch(load_daemon_config(SHIPPED).zenoh) is None          # no file: nothing to say

@@ -77,17 +77,34 @@ def test_imu_restarts_alone_wheels_keep_their_clock_is_stale_with_a_clock_reason
     assert last(tr)["state"] == "GRIPPING"
 
 
+
+def by_field(rejected):
+    """Reject counts summed per field (the text before the first colon)."""
+    out: dict = {}
+    for reason, n in rejected.items():
+        key = reason.split(":", 1)[0]
+        out[key] = out.get(key, 0) + n
+    return out
+
 def test_imu_silent_by_the_wall_clock_is_stale_even_when_its_stamps_look_fresh():
-    """One IMU sample stamped a little ahead of the wheels (within the stale limit), then silence:
-    by stamps it looks fresh for two wheel periods, by the daemon's clock it is silent."""
+    """One IMU sample stamped ahead of the wheels (within the clock-skew tolerance), then silence:
+    by stamps it looks fresh until the wheel time passes it, by the daemon's clock it is silent
+    once max(2 periods, SILENT_MIN_S) have passed (jitter shorter than that is not silence)."""
+    from monitor.indicators.monitor import CLOCK_SKEW_S, SILENT_MIN_S
+
     d, tr, clock = make()
     drive(d, tr, clock, n=10, t0=1.0)
     p = d.rover.sample_period_s
-    limit = 2.0 * d.rover.imu_sample_period_s
+    limit = max(2.0 * d.rover.imu_sample_period_s, SILENT_MIN_S)
     t = 1.0 + 10 * p
-    step(d, tr, clock, t_imu=t + 0.03, dt=0.0)   # arrives now, stamped 0.03 s ahead (< 0.04 limit)
-    clock.t += limit + 0.01                       # the daemon hears nothing more from the IMU
-    tr.publish(K.wheels, wheel_msg(d.rover, t))   # stamp-wise the IMU is 0.03 s ahead: "fresh"
+    ahead = 0.8 * CLOCK_SKEW_S
+    step(d, tr, clock, t_imu=t + ahead, dt=0.0)  # arrives now, stamped `ahead` s ahead (within the skew)
+    clock.t += 0.5 * limit                        # a delivery gap shorter than the limit: still fresh
+    tr.publish(K.wheels, wheel_msg(d.rover, t))
+    pump(d)
+    assert last(tr)["indicators"]["gyro"]["level"] == "OK"
+    clock.t += 0.5 * limit + 0.01                 # the daemon hears nothing more from the IMU
+    tr.publish(K.wheels, wheel_msg(d.rover, t + p))   # stamp-wise the IMU is still ahead: "fresh"
     pump(d)
     st = last(tr)
     assert st["indicators"]["gyro"]["level"] == "STALE" and st["state"] == "UNKNOWN"
@@ -142,7 +159,8 @@ def test_finite_but_absurd_values_are_rejected_and_the_daemon_keeps_running(kind
     tr.publish(f"rover/{kind}", json.dumps({**base, **patch}).encode())
     tr.publish(K.wheels, wheel_msg(d.rover, 1.2))
     pump(d)                                      # used to raise: fuzzy input 'front': non-finite value
-    assert d.snapshot("inputs")["inputs"][kind]["rejected"] == {reason: 1}
+    rejected = d.snapshot("inputs")["inputs"][kind]["rejected"]
+    assert list(rejected.values()) == [1] and next(iter(rejected)).startswith(f"{reason}: magnitude above"), rejected
     drive(d, tr, clock, n=3, t0=1.3)
     assert last(tr)["state"] == "GRIPPING"
 
@@ -301,8 +319,9 @@ def test_malformed_leg_samples_are_rejected_by_field_and_the_worker_lives_on(leg
     tr.publish(K.leg("leg0", "ft"), ft(2.0))
     d._contact_step()
     leg = d.snapshot("inputs")["inputs"]["leg"]
-    assert leg["rejected"] == {"leg.ft.stamp_s": 2, "leg.ft.force_n": 3, "leg.ft": 1, "not JSON": 1,
-                               "leg.imu.accel_m_s2": 1}
+    assert by_field(leg["rejected"]) == {"leg.ft.stamp_s": 2, "leg.ft.force_n": 3, "leg.ft": 1, "not JSON": 1,
+                                         "leg.imu.accel_m_s2": 1}
+    assert len(leg["rejected"]) > len(by_field(leg["rejected"]))   # what is wrong is kept apart, e.g. NaN vs size
     assert leg["accepted"] == 1 and all(th.is_alive() for th in threading.enumerate())
 
 
@@ -317,7 +336,7 @@ def test_the_contact_worker_survives_a_400_digit_stamp_on_its_own_thread(monkeyp
         tr.publish(K.leg("leg0", "ft"), ft(1.0))
         assert _wait(lambda: d.snapshot("inputs")["inputs"]["leg"]["accepted"] == 1)
         assert all(th.is_alive() for th in d._workers)
-        assert d.snapshot("inputs")["inputs"]["leg"]["rejected"] == {"leg.ft.stamp_s": 1}
+        assert by_field(d.snapshot("inputs")["inputs"]["leg"]["rejected"]) == {"leg.ft.stamp_s": 1}
     finally:
         d.close()
 
@@ -413,7 +432,9 @@ def test_reason_strips_numbers():
 
     assert _reason(ValueError("F/T time stamps must increase (0.1 after 10.995)")) == \
         "F/T time stamps must increase (# after #)"
-    assert _reason(MessageError("leg.imu.accel_m_s2: expected 3 numbers, got 2")) == "leg.imu.accel_m_s2"
+    assert _reason(MessageError("leg.imu.accel_m_s2: expected 3 numbers, got 2")) == \
+        "leg.imu.accel_m_s2: expected # numbers, got #"
+    assert _reason(MessageError("wheels: unknown wheel id 'x9'")) == "wheels: unknown wheel id '...'"
 
 
 # ---------------------------------------------------------------- item 13: cameras

@@ -207,6 +207,14 @@ def test_stamps_and_commands_beyond_the_plausible_limit_are_rejected():
     assert DriveCommand.from_dict({"stamp_s": 1.7e9, "speed_m_s": 100.0}).speed_m_s == 100.0
 
 
+
+def test_unwrapped_multi_turn_steering_angles_are_accepted():
+    """A continuous steering encoder reports unwrapped angles (7 rad is one turn and a bit): the
+    estimators use cos/sin only, so such a wheel state must not be dropped."""
+    d = {"stamp_s": 1.0, "wheel_ids": ["a", "b"], "rate_rad_s": [1.0, 1.0], "steer_rad": [7.0, -40.0]}
+    assert _agree(WheelStates, d)
+    assert WheelStates.from_dict(d).steer_rad.tolist() == [7.0, -40.0]
+
 def test_leg_samples_are_validated_by_field():
     t, row = ms.leg_sample_from_dict("imu", {"stamp_s": 2.0, "gyro_rad_s": [0, 0, 1], "accel_m_s2": [0, 0, 9.8]})
     assert t == 2.0 and row.tolist() == [0, 0, 1, 0, 0, 9.8]

@@ -313,13 +313,15 @@ def test_checkpoint_and_restore_undo_a_batch_exactly(fluffy, dry_sand):
 
 
 def test_an_imu_stamped_ahead_of_the_wheel_clock_is_stale_not_fresh(fluffy, dry_sand):
-    """abs(): an IMU sample from the future of the wheel clock (one publisher restarted, or a
-    computer whose clock is ahead) is no evidence that the IMU works."""
+    """An IMU sample from the future of the wheel clock by more than the skew tolerance (one
+    publisher restarted, or a computer whose clock is ahead) is no evidence that the IMU works;
+    within it (driver latencies, clocks a few ms apart) it is a normal, fresh sample."""
+    from monitor.indicators.monitor import CLOCK_SKEW_S
+
     m = AwsMonitor(fluffy, dry_sand)
-    limit = 2.0 * fluffy.imu_sample_period_s
     m.update_imu(imu(50.0))
-    m.update_wheels(wheels(fluffy, 50.0 - 0.9 * limit))
-    assert m.evaluate(50.0 - 0.9 * limit).indicators["gyro"].level is Level.OK    # within the limit
+    m.update_wheels(wheels(fluffy, 50.0 - 0.9 * CLOCK_SKEW_S))
+    assert m.evaluate(50.0 - 0.9 * CLOCK_SKEW_S).indicators["gyro"].level is Level.OK    # within the tolerance
     m2 = AwsMonitor(fluffy, dry_sand)
     m2.update_imu(imu(50.0))
     m2.update_wheels(wheels(fluffy, 1.0))
@@ -327,19 +329,43 @@ def test_an_imu_stamped_ahead_of_the_wheel_clock_is_stale_not_fresh(fluffy, dry_
     assert st.indicators["gyro"].level is Level.STALE and st.state == "UNKNOWN"
     assert "clock disagrees" in st.indicators["gyro"].reason
     # wheel states stamped after the evaluation time: the same rule
-    assert m2.evaluate(0.5).indicators["encoder"].level is Level.STALE
-    assert "clock disagreement" in m2.evaluate(0.5).indicators["encoder"].reason
+    assert m2.evaluate(1.0 - 0.9 * CLOCK_SKEW_S).indicators["encoder"].level is Level.OK
+    assert m2.evaluate(1.0 - 1.1 * CLOCK_SKEW_S).indicators["encoder"].level is Level.STALE
+    assert "clock disagreement" in m2.evaluate(1.0 - 1.1 * CLOCK_SKEW_S).indicators["encoder"].reason
+
+
+@pytest.mark.parametrize(("imu_period_s", "wheel_lag_s"), [(0.005, 0.02), (0.02, 0.05), (0.0025, 0.1)])
+def test_a_fast_imu_ahead_of_lagging_wheel_states_stays_fresh(fluffy, dry_sand, imu_period_s, wheel_lag_s):
+    """The newest IMU sample is routinely stamped a few IMU periods ahead of a wheel state whose
+    driver has more latency: never UNKNOWN for that (it was, with a 2-IMU-period tolerance)."""
+    import dataclasses
+
+    rover = dataclasses.replace(fluffy, imu_sample_period_s=imu_period_s)
+    m = AwsMonitor(rover, dry_sand)
+    msgs = []
+    t_imu = 0.0
+    for k in range(1, 200):
+        t_w = k * rover.sample_period_s
+        while t_imu <= t_w + wheel_lag_s:        # the IMU samples that arrived before this wheel state
+            msgs.append(imu(t_imu))
+            t_imu += imu_period_s
+        msgs.append(wheels(rover, t_w))
+    states = [s.state for s in m.replay(msgs)]
+    assert states and all(st == "GRIPPING" for st in states[5:]), set(states)
 
 
 def test_receive_ages_make_a_silent_input_stale(fluffy, dry_sand):
+    """The receive-time rule waits max(2 periods, SILENT_MIN_S): delivery jitter is not silence."""
+    from monitor.indicators.monitor import SILENT_MIN_S
+
     m = AwsMonitor(fluffy, dry_sand)
-    limit = 2.0 * fluffy.imu_sample_period_s
+    limit = max(2.0 * fluffy.imu_sample_period_s, SILENT_MIN_S)
     m.update_imu(imu(1.0))
     m.update_wheels(wheels(fluffy, 1.0))
     assert m.peek(1.0, {"imu": limit}).state == "GRIPPING"
     st = m.peek(1.0, {"imu": limit + 0.001})
     assert st.indicators["gyro"].level is Level.STALE and "IMU silent" in st.indicators["gyro"].reason
-    st = m.peek(1.0, {"wheels": 2.0 * fluffy.sample_period_s + 0.001})
+    st = m.peek(1.0, {"wheels": max(2.0 * fluffy.sample_period_s, SILENT_MIN_S) + 0.001})
     assert all(s.level is Level.STALE for s in st.indicators.values()) and st.state == "UNKNOWN"
     # replay takes one entry per message
     m2 = AwsMonitor(fluffy, dry_sand)

@@ -298,3 +298,50 @@ def test_record_skips_out_of_range_stamps_and_a_foreign_clock_does_not_pin_log_t
     np.testing.assert_allclose(stamps, [1.0 + 0.01 * i for i in range(10)] + [1.2 + 0.01 * i for i in range(10)])
     mode = [(t, json.loads(p)) for k, t, p in msgs if k == "rover/mode"]
     assert len(mode) == 1 and mode[0][1]["stamp_s"] > 1e9 and mode[0][0] < 100.0
+
+
+def test_record_and_replay_attached_to_a_running_daemon_round_trip(tmp_path):
+    """`slipmon replay` and `slipmon record`, both connected to the daemon with the tools' default
+    settings (client mode), see each other through the daemon's session: every wheel state, IMU
+    sample and command replayed is recorded (two listen-less peers with gossip off did not)."""
+    from monitor.config import load_rover
+    from monitor.logs.io import LogReader, LogWriter
+    from monitor.service.runner import replay
+
+    r = load_rover("fluffy")
+    src = tmp_path / "drive.mcap"
+    n = 100
+    with LogWriter(src) as w:
+        for i in range(n):
+            t = 1.0 + i * r.sample_period_s
+            w.write("rover/imu", t, json.loads(imu(t)))
+            w.write("rover/wheels", t, json.loads(wheels(list(r.wheel_ids), list(r.motor_ids), t)))
+            if i % 5 == 0:
+                w.write("rover/cmd", t, {"stamp_s": t, "speed_m_s": 0.05})
+    last = 1.0 + (n - 1) * r.sample_period_s
+    port = free_port()
+    proc = start_daemon(port)
+    out = tmp_path / "rec.mcap"
+    stop, ready = threading.Event(), threading.Event()
+    counts: dict = {}
+
+    def on_message(key, d):
+        if key == "rover/wheels" and d.get("stamp_s") == last:
+            stop.set()
+
+    tool = client_settings([f"tcp/127.0.0.1:{port}"])
+    th = threading.Thread(target=lambda: counts.update(record(tool, ["rover/wheels", "rover/imu", "rover/cmd"], out,
+                                                              stop, on_ready=ready.set, on_message=on_message)))
+    th.start()
+    try:
+        assert ready.wait(10)
+        sent: dict = {}
+        replay(tool, src, rate=5.0, counts=sent)
+        assert sent == {"rover/imu": n, "rover/wheels": n, "rover/cmd": n // 5}
+        assert stop.wait(20), "the recorder never received the last wheel state"
+    finally:
+        stop.set()
+        th.join(20)
+        stop_daemon(proc)
+    topics = [t for t, _, _ in LogReader(out).raw_messages()]
+    assert {k: topics.count(k) for k in sent} == sent

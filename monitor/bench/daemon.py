@@ -121,7 +121,7 @@ def on_hop(s):
 def on_relay(s):
     t = time.monotonic()
     relay.append((int(s.payload.to_bytes()[:12]), t))
-settings = client_settings([f"tcp/127.0.0.1:{port}"])
+settings = client_settings([f"tcp/127.0.0.1:{port}"], mode="peer")
 from dataclasses import replace
 settings = replace(settings, listen=(f"tcp/127.0.0.1:{hop_port}",))   # the load generator connects here directly
 with zenoh.open(zenoh_config(settings)) as z:
@@ -146,7 +146,8 @@ from monitor.service.runner import client_settings, SWITCH_INTERVAL_S
 from monitor.service.transport import ZenohTransport
 listen_port, sub_port = sys.argv[1], sys.argv[2]
 sys.setswitchinterval(SWITCH_INTERVAL_S)
-settings = replace(client_settings([f"tcp/127.0.0.1:{sub_port}"]), listen=(f"tcp/127.0.0.1:{listen_port}",))
+settings = replace(client_settings([f"tcp/127.0.0.1:{sub_port}"], mode="peer"),
+                   listen=(f"tcp/127.0.0.1:{listen_port}",))
 t = ZenohTransport(settings)
 cond, box, stop = threading.Condition(), collections.deque(maxlen=4096), threading.Event()
 def cb(key, payload, attachment):
@@ -269,10 +270,10 @@ def run(args: argparse.Namespace) -> int:
         assert relay.stdout is not None and relay.stdin is not None
         if relay.stdout.readline().strip() != "ready":
             raise SystemExit("relay did not start")
-        settings = client_settings([f"tcp/127.0.0.1:{port}"])
+        settings = client_settings([f"tcp/127.0.0.1:{port}"], mode="peer")
         query_status(settings, prefix, timeout_s=20)
         gen_settings = client_settings([f"tcp/127.0.0.1:{port}", f"tcp/127.0.0.1:{hop_port}",
-                                        f"tcp/127.0.0.1:{relay_port}"])
+                                        f"tcp/127.0.0.1:{relay_port}"], mode="peer")
         send_wheel: dict[float, float] = {}
         send_hop: dict[int, float] = {}
         send_relay: dict[int, float] = {}

@@ -46,6 +46,15 @@ __all__ = ["AwsMonitor", "AwsStatus", "ReplayColumns", "STATES", "STALE_FACTOR"]
 FloatArray = npt.NDArray[np.float64]
 STATES = ("SLIPPING", "GRIPPING", "UNKNOWN")
 STALE_FACTOR = 2.0  # an input older than this many expected periods is stale
+# An input stamped *ahead* of the wheel time (the newest IMU sample next to a wheel state whose
+# driver has more latency, or computers a few ms apart) is normal up to this much; beyond it
+# the clocks disagree (a publisher restarted with a new clock, an unsynchronised computer).
+CLOCK_SKEW_S = 0.5
+# The daemon's receive-time rule (an input not received for STALE_FACTOR periods is STALE
+# whatever its stamps say) waits at least this long: delivery jitter of a few periods on a
+# loaded computer is not silence. Stamps alone still make a silent input STALE after
+# STALE_FACTOR periods of the wheel time (the watchdog's rule for silent wheel states).
+SILENT_MIN_S = 0.25
 INDICATOR_NAMES = ("encoder", "gyro", "current")
 
 
@@ -284,6 +293,10 @@ class AwsMonitor:
         snap = _Snapshot(stamp_s=now_s)
         wheel_max_age = STALE_FACTOR * self.rover.sample_period_s
         imu_max_age = STALE_FACTOR * self.rover.imu_sample_period_s
+        wheel_ahead_max = max(wheel_max_age, CLOCK_SKEW_S)
+        imu_ahead_max = max(imu_max_age, CLOCK_SKEW_S)
+        wheel_silent_max = max(wheel_max_age, SILENT_MIN_S)
+        imu_silent_max = max(imu_max_age, SILENT_MIN_S)
         silent = receive_age_s or {}
         w = self._wheels
         wheel_silent_s = silent.get("wheels")
@@ -294,14 +307,15 @@ class AwsMonitor:
             snap.rates_reason = snap.currents_reason = (
                 f"wheel states stale: {now_s - w.stamp_s:.3f} s old (limit {wheel_max_age:.3f} s)")
             snap.rates_level = Level.STALE
-        elif w.stamp_s - now_s > wheel_max_age:
+        elif w.stamp_s - now_s > wheel_ahead_max:
             snap.rates_reason = snap.currents_reason = (
                 f"clock disagreement: wheel states stamped {w.stamp_s - now_s:.3f} s after the evaluation "
-                f"time (limit {wheel_max_age:.3f} s)")
+                f"time (limit {wheel_ahead_max:.3f} s)")
             snap.rates_level = Level.STALE
-        elif wheel_silent_s is not None and wheel_silent_s > wheel_max_age:
+        elif wheel_silent_s is not None and wheel_silent_s > wheel_silent_max:
             snap.rates_reason = snap.currents_reason = (
-                f"wheel states silent: none received for {wheel_silent_s:.3f} s (limit {wheel_max_age:.3f} s)")
+                f"wheel states silent: no valid one received for {wheel_silent_s:.3f} s "
+                f"(limit {wheel_silent_max:.3f} s)")
             snap.rates_level = Level.STALE
         else:
             if self._rates_from_counts and not self._rate_filter.ready:
@@ -317,13 +331,14 @@ class AwsMonitor:
         imu_silent_s = silent.get("imu")
         if imu is None:
             snap.gyro_reason = "no IMU samples received"
-        elif imu_silent_s is not None and imu_silent_s > imu_max_age:
-            snap.gyro_reason = f"IMU silent: no sample received for {imu_silent_s:.3f} s (limit {imu_max_age:.3f} s)"
-        elif imu.stamp_s - now_s > imu_max_age:
+        elif imu_silent_s is not None and imu_silent_s > imu_silent_max:
+            snap.gyro_reason = (f"IMU silent: no valid sample received for {imu_silent_s:.3f} s "
+                                f"(limit {imu_silent_max:.3f} s)")
+        elif imu.stamp_s - now_s > imu_ahead_max:
             # an IMU stamped in the future of the wheel clock is no evidence of a fresh IMU: the two
             # clocks disagree (one publisher restarted with a new clock, or computers out of sync)
             snap.gyro_reason = (f"IMU clock disagrees with the wheel clock: stamped {imu.stamp_s - now_s:.3f} s "
-                                f"ahead (limit {imu_max_age:.3f} s)")
+                                f"ahead (limit {imu_ahead_max:.3f} s)")
         elif now_s - imu.stamp_s > imu_max_age:
             if imu_silent_s is not None:   # (and not silent: checked above)
                 snap.gyro_reason = (f"IMU clock disagrees with the wheel clock: stamped {now_s - imu.stamp_s:.3f} s "

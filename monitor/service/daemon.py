@@ -149,14 +149,15 @@ def _quantiles_ms(x: list[float]) -> dict[str, Any]:
 
 
 _NUMBER = re.compile(r"(?<![A-Za-z_])[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+_QUOTED = re.compile(r"'[^']*'|\"[^\"]*\"")
 
 
 def _reason(e: BaseException) -> str:
-    """A short category for counting (the full text goes to the log): the text before the first
-    colon (for a :class:`MessageError`, the field), numbers replaced by ``#``, at most 60
-    characters; so a reason never carries a message's values."""
-    text = str(e).split(":", 1)[0]
-    text = _NUMBER.sub("#", text).strip()[:60]
+    """A short category for counting (the full text goes to the log): the message with numbers
+    replaced by ``#`` and quoted text by ``'...'``, at most 80 characters (for a
+    :class:`MessageError`: the field and what is wrong with it, e.g. ``imu.gyro_rad_s: not a
+    finite number``); so a reason never carries a message's values, and the set stays small."""
+    text = _QUOTED.sub("'...'", _NUMBER.sub("#", str(e))).strip()[:80]
     return text or type(e).__name__
 
 

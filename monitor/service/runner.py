@@ -29,6 +29,7 @@ from monitor.service.transport import (
     listen_endpoints,
     matched,
     open_session,
+    tls_mismatch,
     zenoh_error_message,
 )
 
@@ -68,6 +69,9 @@ def run_daemon(config: DaemonConfig, stop: threading.Event | None = None,
     # Zenoh calls our callbacks from its own threads, which must take the GIL from the main
     # loop: a short switch interval (default 5 ms) keeps the put -> flag latency sub-millisecond.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+    warning = tls_mismatch(config.zenoh)
+    if warning:
+        log.warning("%s", warning)
     transport = ZenohTransport(config.zenoh)
     daemon: Daemon | None = None
     try:
@@ -96,12 +100,15 @@ def client_settings(connect: Sequence[str] | None, config_file: str | None = Non
                     mode: str | None = None) -> ZenohSettings:
     """Settings for a short-lived tool session: connect to the daemon, listen on nothing.
 
-    Without a zenoh config file: peer mode, connecting to ``connect`` (default
-    ``tcp/127.0.0.1:7447``). With one, its mode and connect endpoints are used unless
-    ``mode`` / ``connect`` are given (see :func:`monitor.service.transport.zenoh_config`).
+    Without a zenoh config file: **client** mode, connecting to ``connect`` (default
+    ``tcp/127.0.0.1:7447``): the daemon's session routes between its clients, so `slipmon
+    replay` and `slipmon record` attached to the same daemon see each other's traffic (two
+    peers that listen on nothing, with gossip scouting off, do not). With a config file, its
+    mode and connect endpoints are used unless ``mode`` / ``connect`` are given (see
+    :func:`monitor.service.transport.zenoh_config`).
     """
     if config_file is None:
-        return ZenohSettings(mode=mode or "peer", listen=(), connect=tuple(connect or (DEFAULT_CLIENT_CONNECT,)),
+        return ZenohSettings(mode=mode or "client", listen=(), connect=tuple(connect or (DEFAULT_CLIENT_CONNECT,)),
                              multicast_scouting=False)
     return ZenohSettings(mode=mode, listen=(), connect=tuple(connect) if connect else None, config_file=config_file)
 

@@ -27,7 +27,7 @@ from monitor.service.config import (
 )
 
 __all__ = ["Transport", "ZenohTransport", "InMemoryTransport", "zenoh_config", "Publisher", "matched", "open_session",
-           "ZenohError", "zenoh_error_message", "listen_endpoints"]
+           "tls_mismatch", "ZenohError", "zenoh_error_message", "listen_endpoints"]
 
 log = logging.getLogger(__name__)
 
@@ -120,6 +120,29 @@ def zenoh_config(settings: ZenohSettings) -> Any:
             raise ConfigError(f"zenoh config file {settings.config_file}: {zenoh_error_message(e)}") from None
         raise ConfigError(f"zenoh {where}{src}: {zenoh_error_message(e)}") from None
     return conf
+
+
+def tls_mismatch(settings: ZenohSettings) -> str | None:
+    """A warning when the zenoh config file sets up TLS but the session listens and connects on
+    no ``tls/`` endpoint (e.g. the file named next to a ``tcp/`` listen in the TOML): traffic
+    would then go in the clear, unauthenticated. None when consistent or without a file."""
+    import zenoh
+
+    if not settings.config_file:
+        return None
+    conf = zenoh_config(settings)
+    if conf.get_json("transport/link/tls") == zenoh.Config().get_json("transport/link/tls"):
+        return None
+    endpoints = listen_endpoints(settings)
+    connect = json.loads(conf.get_json("connect/endpoints"))
+    if isinstance(connect, dict):
+        connect = connect.get(settings.mode or DEFAULT_MODE, [])
+    endpoints += [str(e) for e in connect] if isinstance(connect, list) else []
+    if any(e.startswith("tls/") for e in endpoints):
+        return None
+    return (f"zenoh config file {settings.config_file} configures TLS, but the session uses no tls/ endpoint "
+            f"({', '.join(endpoints) or 'none'}): its traffic is neither encrypted nor authenticated "
+            "(set tls/ endpoints, e.g. configs/daemon-tls.toml)")
 
 
 def listen_endpoints(settings: ZenohSettings) -> list[str]:
