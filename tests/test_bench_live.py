@@ -13,14 +13,20 @@ from monitor.sim.scenario import scenario_from_dict
 from monitor.sim.world import run_metadata, simulate
 
 
-def test_bench_live_runs_and_the_daemon_path_equals_the_batch_path(tmp_path, capsys):
-    sc = scenario_from_dict({"name": "climb", "rover": "fluffy", "soil": "cmu_sandbox", "seed": 3,
-                             "duration_s": 6.0, "drive": {"speed_m_s": 0.06},
-                             "terrain": {"profile": "slope", "approach_m": 0.1, "length_m": 2.0,
-                                         "slope_deg": 8.0, "layer_depth_m": 0.02}})
+def slope_log(path, name, seed, duration_s, speed_m_s, length_m, slope_deg):
+    """A short simulated drive of Fluffy on the CMU sand, written as a log."""
+    sc = scenario_from_dict({"name": name, "rover": "fluffy", "soil": "cmu_sandbox", "seed": seed,
+                             "duration_s": duration_s, "drive": {"speed_m_s": speed_m_s},
+                             "terrain": {"profile": "slope", "approach_m": 0.1, "length_m": length_m,
+                                         "slope_deg": slope_deg, "layer_depth_m": 0.02}})
     run = simulate(sc)
-    log = tmp_path / "climb.mcap"
-    write_log(log, run.messages(), run_metadata(run))
+    write_log(path, run.messages(), run_metadata(run))
+    return path
+
+
+def test_bench_live_runs_and_the_daemon_path_equals_the_batch_path(tmp_path, capsys):
+    log = slope_log(tmp_path / "climb.mcap", "climb", seed=3, duration_s=6.0, speed_m_s=0.06, length_m=2.0,
+                    slope_deg=8.0)
     assert main(["--log", str(log), "--samples", "60", "--repeat", "1", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["wheel_states"] == 60 and res["messages"] > 60
@@ -35,13 +41,8 @@ def test_bench_live_refuses_a_missing_log(tmp_path):
 
 
 def test_bench_live_gap_variants_time_the_work_and_agree(tmp_path, capsys):
-    sc = scenario_from_dict({"name": "flat", "rover": "fluffy", "soil": "cmu_sandbox", "seed": 5,
-                             "duration_s": 3.0, "drive": {"speed_m_s": 0.05},
-                             "terrain": {"profile": "slope", "approach_m": 0.1, "length_m": 1.0,
-                                         "slope_deg": 0.0, "layer_depth_m": 0.02}})
-    run = simulate(sc)
-    log = tmp_path / "flat.mcap"
-    write_log(log, run.messages(), run_metadata(run))
+    log = slope_log(tmp_path / "flat.mcap", "flat", seed=5, duration_s=3.0, speed_m_s=0.05, length_m=1.0,
+                    slope_deg=0.0)
     assert main(["--log", str(log), "--samples", "40", "--repeat", "1", "--gap-ms", "1",
                  "--gap-samples", "15", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
