@@ -162,3 +162,88 @@ def test_wheel_leg_config_validates_testbed_fields() -> None:
     bad["controller"]["leg_stiffness_x_n_m"] = 0.0
     with pytest.raises(ConfigError, match="leg_stiffness_x_n_m"):
         wheel_leg_from_dict(bad)
+
+
+# ----------------------------------------------------------------------------- truth at the exact crossings
+
+
+def test_truth_events_locates_crossings_within_the_step() -> None:
+    from monitor.sim.impacts import truth_events
+
+    dt = 0.625e-3
+    t = np.arange(4000) * dt
+    t_touch, t_peak = 0.40021, 0.80033  # not on the step grid
+    # the force of step k is computed from the depth after step k - 1: z crosses 0 at t_touch
+    z = 0.01 * (t + dt - t_touch)
+    # a parabolic peak, then a linear fall (matching slope) through zero at t_break
+    t_knee = t_peak + 0.2
+    f_knee, slope = 40.0 - 160.0 * 0.2**2, -320.0 * 0.2
+    t_break = t_knee - f_knee / slope
+    f = np.where(t <= t_knee, 40.0 - 160.0 * (t - t_peak) ** 2, f_knee + slope * (t - t_knee))
+    f = np.where(t > t_touch, f, 0.0)
+    x = 0.02 * t - 0.003 * np.maximum(t - t_peak, 0.0)
+    ev = truth_events(f, x, z, dt, fg=40.0)
+    # state 1: the depth's zero crossing; state 3: the force's (both linear here: exact)
+    assert ev.t_state1_s == pytest.approx(t_touch, abs=1e-12)
+    assert ev.x1_m == pytest.approx(0.02 * t_touch, abs=1e-12)
+    assert ev.t_state3_s == pytest.approx(t_break, abs=1e-12)
+    assert ev.x3_m == pytest.approx(0.02 * t_break - 0.003 * (t_break - t_peak), abs=1e-12)
+    # state 2: the vertex of the parabola through the maximum sample and its neighbours (exact)
+    assert ev.t_state2_s == pytest.approx(t_peak, abs=1e-12)
+    assert ev.x2_m == pytest.approx(0.02 * t_peak, abs=0.003 * dt)  # x has a kink there
+    # the 800 Hz samples of the old truth were up to 1.25 ms off
+    assert abs(np.ceil(t_break / (2 * dt)) * 2 * dt - t_break) > dt
+    # the driving wheel: state 3 is the end of the period, positions interpolated there
+    ev_w = truth_events(f, x, z, dt, fg=40.0, t3_s=1.23456)
+    assert ev_w.t_state3_s == pytest.approx(1.23456, abs=1e-12)
+    np.testing.assert_allclose(ev_w.x3_m, 0.02 * 1.23456 - 0.003 * (1.23456 - t_peak), atol=1e-12)
+    with pytest.raises(ValueError, match="no contact"):
+        truth_events(np.zeros(10), np.zeros(10), np.zeros(10), dt, fg=40.0)
+    with pytest.raises(ValueError, match="never breaks"):
+        truth_events(np.ones(100), np.zeros(100), np.zeros(100), dt, fg=1.0)
+
+
+def test_uphill_cohesive_truth_state3_is_the_step_rate_zero_crossing(monkeypatch) -> None:
+    """Desert / garnet sand uphill: the supporting force reaches 0 1-2 ms before contact is lost
+    and cohesion then releases the sole by mm; the truth's state 3 is the force's zero crossing
+    (located within the 0.625 ms simulation step), not the first 800 Hz sample after it, which
+    made D2 bimodal (0 or ~3.5 mm above the spring's value)."""
+    import monitor.sim.impacts as sim
+
+    captured: list[tuple] = []
+    real = sim.truth_events
+
+    def spy(f, x, z, dt, **kw):  # type: ignore[no-untyped-def]
+        captured.append((np.array(f), np.array(x), dt))
+        return real(f, x, z, dt, **kw)
+
+    monkeypatch.setattr(sim, "truth_events", spy)
+    specs = [
+        ImpactSpec("planar_foot", terr, math.radians(sl), math.radians(30.0), v, 40.0)
+        for terr, sl in (("desert_sand", 5.0), ("garnet_sand", 5.0), ("desert_sand", 10.0))
+        for v in (0.1, 0.16, 0.24)
+    ]
+    impacts = simulate_impacts(specs, seed=2)
+    assert len(captured) == len(impacts)
+    dt_truth_old = 2 * captured[0][2]
+    for imp, (f, x, dt) in zip(impacts, captured, strict=True):
+        k2 = imp.t_state2_s / dt
+        j3 = int(np.ceil(k2)) + int(np.flatnonzero(f[int(np.ceil(k2)) :] <= 0.0)[0])
+        # the step in which the force falls to zero, and the linear crossing within it
+        assert (j3 - 1) * dt <= imp.t_state3_s <= j3 * dt, imp.spec
+        assert f[j3 - 1] > 0.0 >= f[j3]
+        crossing = (j3 - 1 + f[j3 - 1] / (f[j3 - 1] - f[j3])) * dt
+        assert imp.t_state3_s == pytest.approx(crossing, abs=1e-12)
+        # D2 = -d2 for a foot, with the travel interpolated at the same times
+        idx = np.arange(f.size)
+        d2 = np.interp(imp.t_state3_s / dt, idx, x) - np.interp(k2, idx, x)
+        assert imp.travel2_m == pytest.approx(d2, abs=1e-12)
+        assert imp.d2_m == pytest.approx(-d2, abs=1e-12)
+    # the old truth (first 800 Hz sample with the force <= 0) lands up to 1.25 ms later
+    late = [
+        (int(np.flatnonzero((f[::2] <= 0.0) & (np.arange(f[::2].size) * dt_truth_old > imp.t_state2_s))[0]))
+        * dt_truth_old
+        - imp.t_state3_s
+        for imp, (f, _, _) in zip(impacts, captured, strict=True)
+    ]
+    assert max(late) > captured[0][2]  # at least one impact was more than one step late before

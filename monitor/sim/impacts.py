@@ -55,6 +55,8 @@ __all__ = [
     "HEADINGS_DEG",
     "ImpactSpec",
     "Impact",
+    "TruthEvents",
+    "truth_events",
     "ImpactDataset",
     "simulate_impacts",
     "dataset_specs",
@@ -245,6 +247,111 @@ def _rot(ax: NDArray[np.float64], ay: NDArray[np.float64]) -> NDArray[np.float64
     return out
 
 
+# ----------------------------------------------------------------------------- ground truth
+
+
+@dataclass(frozen=True)
+class TruthEvents:
+    """The three contact states located in a noise-free trace (times [s], positions [m])."""
+
+    t_state1_s: float
+    t_state2_s: float
+    t_state3_s: float
+    x1_m: float
+    x2_m: float
+    x3_m: float
+    z1_m: float
+    z2_m: float
+
+
+def truth_events(
+    f_z_n: NDArray[np.float64],
+    x_m: NDArray[np.float64],
+    z_m: NDArray[np.float64],
+    dt_s: float,
+    fg: float,
+    t3_s: float | None = None,
+    peak_halfwidth_s: float = 0.010,
+) -> TruthEvents:
+    """Locate the paper's contact states in the simulation-step traces of one impact.
+
+    Sample ``k`` of each trace (shape (n,)) is at time ``k dt_s``: ``f_z_n`` the world-vertical
+    (supporting) soil force [N], ``x_m`` the axle / sole position along the terrain [m],
+    ``z_m`` its depth below the surface [m] (+ down; the depth after step ``k``, so the force
+    of step ``k + 1`` is a function of ``z_m[k]``).
+
+    * State 1 (first contact): the step in which the supporting force first becomes positive;
+      within it, the linear zero crossing of the force (of the depth the force is computed
+      from where the force before it is exactly 0, i.e. the sole was in the air).
+    * State 2: the first sample, at or after the force first reaches 0.9 of ``min(fg, max)``,
+      that is the maximum of the force within +-``peak_halfwidth_s``; refined within the step
+      by the vertex of the parabola through it and its neighbours (clipped to +-half a step).
+    * State 3: ``t3_s`` when given (the driving wheel: the end of its period); otherwise the
+      first step after state 2 in which the force falls to <= 0, at the linear zero crossing
+      within it (the paper: "the foot breaks contact ... the supporting force becomes zero").
+
+    Positions and depths at each state are linearly interpolated at its time. Raises
+    ValueError when there is no contact or (no ``t3_s``) the contact never breaks.
+    """
+    f = np.asarray(f_z_n, dtype=float)
+    x = np.asarray(x_m, dtype=float)
+    z = np.asarray(z_m, dtype=float)
+    n = f.size
+    if x.shape != (n,) or z.shape != (n,):
+        raise ValueError(f"x_m and z_m must have the shape of f_z_n ({n},), got {x.shape}, {z.shape}")
+    if not dt_s > 0.0:
+        raise ValueError(f"dt_s must be > 0, got {dt_s}")
+    pos = np.flatnonzero(f > 0.0)
+    if pos.size == 0:
+        raise ValueError("f_z_n: no contact (the supporting force never becomes positive)")
+    j1 = int(pos[0])
+    idx = np.arange(n, dtype=float)
+
+    def at(arr: NDArray[np.float64], k: float) -> float:
+        return float(np.interp(k, idx, arr))
+
+    # state 1
+    if j1 == 0:
+        k1 = 0.0
+    elif f[j1 - 1] < 0.0:
+        k1 = (j1 - 1) + (-f[j1 - 1]) / (f[j1] - f[j1 - 1])
+    else:  # force exactly 0 before: the sole reached the surface within the step
+        zb0 = z[j1 - 2] if j1 >= 2 else -np.inf
+        zb1 = z[j1 - 1]
+        k1 = (j1 - 1) + (float(np.clip(-zb0 / (zb1 - zb0), 0.0, 1.0)) if np.isfinite(zb0) and zb1 > zb0 else 1.0)
+    # state 2
+    from scipy.ndimage import maximum_filter1d
+
+    hw = max(1, int(round(peak_halfwidth_s / dt_s)))
+    reach = j1 + int(np.flatnonzero(f[j1:] >= 0.9 * min(fg, float(f[j1:].max())))[0])
+    local_max = maximum_filter1d(f, size=2 * hw + 1, mode="nearest")
+    j2 = reach + int(np.flatnonzero(f[reach:] >= local_max[reach:])[0])
+    k2 = float(j2)
+    if 0 < j2 < n - 1:
+        den = f[j2 - 1] - 2.0 * f[j2] + f[j2 + 1]
+        if den < 0.0:
+            k2 += float(np.clip(0.5 * (f[j2 - 1] - f[j2 + 1]) / den, -0.5, 0.5))
+    # state 3
+    if t3_s is not None:
+        k3 = min(float(t3_s) / dt_s, n - 1.0)
+    else:
+        after = np.flatnonzero(f[j2:] <= 0.0)
+        if after.size == 0:
+            raise ValueError("f_z_n: contact never breaks after state 2")
+        j3 = j2 + int(after[0])
+        k3 = (j3 - 1) + f[j3 - 1] / (f[j3 - 1] - f[j3])
+    return TruthEvents(
+        t_state1_s=k1 * dt_s,
+        t_state2_s=k2 * dt_s,
+        t_state3_s=k3 * dt_s,
+        x1_m=at(x, k1),
+        x2_m=at(x, k2),
+        x3_m=at(x, k3),
+        z1_m=at(z, k1),
+        z2_m=at(z, k2),
+    )
+
+
 # ----------------------------------------------------------------------------- the simulation
 
 
@@ -383,10 +490,10 @@ def _simulate_mode(
     imu_rec = np.zeros((n_imu, nb, 6), np.float32)
     ft_acc = np.zeros((nb, 6))
     imu_acc = np.zeros((nb, 6))
-    n_tr = n_steps // _TRUTH_DECIMATION
-    tr_f = np.zeros((n_tr, nb), np.float32)
-    tr_z = np.zeros((n_tr, nb), np.float32)
-    tr_x = np.zeros((n_tr, nb), np.float64)
+    # noise-free truth traces at the simulation step rate (the state times are located in them)
+    tr_f = np.zeros((n_steps, nb), np.float64)
+    tr_z = np.zeros((n_steps, nb), np.float64)
+    tr_x = np.zeros((n_steps, nb), np.float64)
     gw = np.array([0.0, 0.0, -g])
     hft = leg.ft_height_m
 
@@ -554,18 +661,18 @@ def _simulate_mode(
         if (step + 1) % ft_every == 0:
             ft_rec[(step + 1) // ft_every - 1] = ft_acc / ft_every
             ft_acc[:] = 0.0
-        if step % _TRUTH_DECIMATION == 0:
-            k = step // _TRUTH_DECIMATION
-            tr_f[k] = f_world[:, 2]
-            tr_z[k] = np.maximum(z, 0.0)
-            tr_x[k] = x_c
+        tr_f[step] = f_world[:, 2]
+        tr_z[step] = z
+        tr_x[step] = x_c
 
     # --- per impact: truth, noise, trimming.
     out: list[Impact] = []
     dt_tr = dt * _TRUTH_DECIMATION
     halfwidth = int(round(0.010 / dt_tr))
     for i, sp_ in enumerate(specs):
-        fz = tr_f[:, i].astype(float)
+        # The segment boundaries and the record length come from the 800 Hz trace as before
+        # (F/T-sample resolution; this keeps every sensor record and its noise draws unchanged).
+        fz = tr_f[::_TRUTH_DECIMATION, i].astype(np.float32).astype(float)
         contact_idx = np.flatnonzero(fz > 0.0)
         if contact_idx.size == 0:
             raise RuntimeError(f"impact {i} ({sp_}): no contact in the simulation (increase max_reach_m?)")
@@ -584,15 +691,23 @@ def _simulate_mode(
             after = np.flatnonzero(fz[s2:] <= 0.0)
             if after.size == 0:
                 raise RuntimeError(f"impact {i} ({sp_}): contact never breaks")
-            s3 = s2 + int(after[0])
-            seg_end_t = s3 * dt_tr
-        t1 = (s2 - s1) * dt_tr
-        t2 = (s3 - s2) * dt_tr
-        trav1 = float(tr_x[s2, i] - tr_x[s1, i])
-        trav2 = float(tr_x[s3, i] - tr_x[s2, i])
+            seg_end_t = (s2 + int(after[0])) * dt_tr
+        # The truth: state times located in the step-rate trace, at the exact crossings.
+        ev = truth_events(
+            tr_f[:, i],
+            tr_x[:, i],
+            tr_z[:, i],
+            dt,
+            fg=float(fg[i]),
+            t3_s=float(period[i]) if wheel else None,
+        )
+        t1 = ev.t_state2_s - ev.t_state1_s
+        t2 = ev.t_state3_s - ev.t_state2_s
+        trav1 = ev.x2_m - ev.x1_m
+        trav2 = ev.x3_m - ev.x2_m
         d1 = float(slippage_m(omega[i], r, t1, trav1))
         d2 = float(slippage_m(omega[i], r, t2, trav2))
-        hsink = float(tr_z[s2, i] - tr_z[s1, i])
+        hsink = max(ev.z2_m, 0.0) - max(ev.z1_m, 0.0)
         end_t = seg_end_t + leg.settle_time_s
         nft = min(n_ft, int(math.ceil(end_t * leg.ft_rate_hz)))
         nimu = min(n_imu, int(round(nft * leg.imu_rate_hz / leg.ft_rate_hz)))
@@ -618,9 +733,9 @@ def _simulate_mode(
                 d2_m=d2,
                 travel1_m=trav1,
                 travel2_m=trav2,
-                t_state1_s=s1 * dt_tr,
-                t_state2_s=s2 * dt_tr,
-                t_state3_s=s3 * dt_tr,
+                t_state1_s=ev.t_state1_s,
+                t_state2_s=ev.t_state2_s,
+                t_state3_s=ev.t_state3_s,
                 segment_start=int(math.floor(s1 * dt_tr * leg.ft_rate_hz)),
                 segment_end=int(min(nft, math.ceil(seg_end_t * leg.ft_rate_hz))),
             )
