@@ -227,7 +227,7 @@ def test_shipped_readout_recognises_the_modes_of_simulated_impacts() -> None:
         x, _ = est.impact_features(imp.ft, imp.imu)
         xt = torch.from_numpy(x[None] / est._scale[None, :, None]).float()
         with torch.no_grad():
-            p = net.readout.mode_posterior(net.stats_branch.standardise(xt[:, :, net.n_features :]))
+            p = net.readout.mode_posterior(net.readout_input(xt))
         assert names[int(p.argmax())] == imp.spec.mode and float(p.max()) > 0.99
         r = est.predict(imp.ft, imp.imu)
         assert r.level.usable and abs(float(r.D1_m or 0.0) - imp.d1_m) < 2e-3  # a sanity bound, not a score

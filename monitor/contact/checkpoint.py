@@ -74,6 +74,13 @@ def _build(kind: str, meta: Mapping[str, Any]) -> torch.nn.Module:
         release = meta.get("readout_release", False)
         if not isinstance(release, bool) or (release and not readout):
             raise CheckpointError(f"readout_release must be a boolean (true only with readout_modes), got {release!r}")
+        from monitor.contact.features import RELEASE_COLS
+
+        n_rel = meta.get("n_release_cols", 0)
+        if n_rel not in (0, RELEASE_COLS) or isinstance(n_rel, bool):
+            raise CheckpointError(f"n_release_cols must be 0 or {RELEASE_COLS} (the release block), got {n_rel!r}")
+        if n_rel and n_stats != STATS_COLS:
+            raise CheckpointError(f"the release block needs the full statistics (n_stats_cols = {STATS_COLS})")
         return TwoBranchCNN(
             int(meta["n_features"]),
             hidden=int(meta["hidden"]),
@@ -81,6 +88,7 @@ def _build(kind: str, meta: Mapping[str, Any]) -> torch.nn.Module:
             stats_hidden=int(meta.get("stats_hidden", 64)),
             readout_modes=len(readout),
             readout_release=release,
+            n_release_cols=int(n_rel),
         )
     if kind == "ref27":
         return Ref27Net(hidden=int(meta["hidden"]))

@@ -83,6 +83,7 @@ def train_models(
     readout: bool = True,
     readout_lambda: float | None = None,
     release: bool = True,
+    release_window: bool = True,
 ) -> dict[str, Any]:
     """Train the normal-terrain and millet nets (+ the ref. [27] baseline on driving-wheel data).
 
@@ -93,14 +94,18 @@ def train_models(
     default; needs the statistics and more than one fold) both carry the mode-gated linear
     readout of :mod:`monitor.contact.readout`, its blend weights chosen on the validation folds
     (``training.json``: ``nets.<net>.readout``); with ``release`` (the default) the readout has
-    the release branch of the feet's D2 (k_x from the wheel-leg config; docs/contact.md).
+    the release branch of the feet's D2 (k_x from the wheel-leg config; docs/contact.md); with
+    ``release_window`` (the default, v11; needs the release branch and the strapdown statistics)
+    the readout's D2 regressions and release gate also take the release block
+    (:func:`~monitor.contact.features.release_window`: the F/T and IMU samples around the
+    supporting force's zero crossing), which the networks do not see.
     """
     import numpy as np
     import torch
 
     from monitor.contact.checkpoint import save_checkpoint
     from monitor.contact.config import load_wheel_leg
-    from monitor.contact.features import SEGMENT_STATS_COLS, STATS_COLS, feature_length
+    from monitor.contact.features import RELEASE_COLS, SEGMENT_STATS_COLS, STATS_COLS, feature_length
     from monitor.contact.readout import READOUT_LAMBDA
     from monitor.contact.training import (
         build_features,
@@ -120,6 +125,7 @@ def train_models(
     n_stats = (STATS_COLS if strapdown else SEGMENT_STATS_COLS) if stats else 0
     readout = bool(readout and n_stats and folds >= 2)
     lam = READOUT_LAMBDA if readout_lambda is None else float(readout_lambda)
+    n_rel = RELEASE_COLS if (readout and release and release_window and n_stats == STATS_COLS) else 0
     summary: dict[str, Any] = {
         "seed": seed,
         "threads": threads,
@@ -140,6 +146,7 @@ def train_models(
         "readout": readout,
         "readout_lambda": lam if readout else None,
         "readout_release": bool(readout and release),
+        "n_release_cols": n_rel,
         "nets": {},
     }
     prepared: list[dict[str, Any]] = []
@@ -152,7 +159,9 @@ def train_models(
         if limit is not None:
             rng = np.random.default_rng(seed)
             ds = ds.subset(np.sort(rng.permutation(len(ds))[:limit]))
-        fs = build_features(ds, max_segment, progress=progress, stats=stats, n_stats_cols=n_stats or STATS_COLS)
+        fs = build_features(
+            ds, max_segment, progress=progress, stats=stats, n_stats_cols=n_stats or STATS_COLS, release=n_rel > 0
+        )
         t_feat = time.perf_counter() - t0
         modes = ds.mode[fs.index]
         tr, te = split_indices(list(modes), 0.2, seed)
@@ -191,6 +200,7 @@ def train_models(
             readout_lambda=lam,
             release_stiffness_n_m=leg.leg_stiffness_x_n_m if readout and release else None,
             release_modes=("planar_foot", "locked_wheel"),
+            n_release_cols=n_rel,
         )
         prepared.append(
             {
@@ -220,7 +230,7 @@ def train_models(
             "net": net_name,
             "dataset": str(path),
             "dataset_sha256_16": _content_digest(path),
-            "n_features": int(fs.x.shape[2]) - n_stats,
+            "n_features": int(fs.x.shape[2]) - n_stats - n_rel,
             "n_stats_cols": n_stats,
             "stats_hidden": 64,
             "hidden": 64,
@@ -235,6 +245,8 @@ def train_models(
         if res.readout is not None:
             meta["readout_modes"] = list(res.readout["modes"])
             meta["readout_release"] = "release" in res.readout
+            if n_rel:
+                meta["n_release_cols"] = n_rel
         kept = [(out, res.net, {**meta, "final_refit": res.refit is not None})]
         if res.refit is not None:
             meta["refit_epochs"] = res.refit["epochs"]
@@ -315,7 +327,7 @@ def _predict_dataset(
     import numpy as np
 
     from monitor.contact.estimator import ContactEstimator
-    from monitor.contact.features import SegmentError, find_segment, segment_impact_pre
+    from monitor.contact.features import SegmentError, find_segment, segment_impact_release
 
     est = ContactEstimator(model_dir, net=net)
     xs, ok, failed = [], [], {}
@@ -325,8 +337,8 @@ def _predict_dataset(
             if pre_contact_s is not None:  # the record as a live stream's segmenter cuts it
                 cut = max(0, find_segment(ft[:, 2]).start - int(round(pre_contact_s * ds.ft_rate_hz)))
                 ft, imu = ft[cut:], imu[int(round(cut * ds.imu_rate_hz / ds.ft_rate_hz)) :]
-            sig, pre, _ = segment_impact_pre(ft, imu, ft_rate_hz=ds.ft_rate_hz, imu_rate_hz=ds.imu_rate_hz)
-            x = est.features(sig, pre)
+            sig, pre, rel, _ = segment_impact_release(ft, imu, ft_rate_hz=ds.ft_rate_hz, imu_rate_hz=ds.imu_rate_hz)
+            x = est.features(sig, pre, rel)
         except SegmentError as e:
             failed[int(i)] = str(e)
             continue
@@ -537,6 +549,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         readout=args.readout,
         readout_lambda=args.readout_lambda,
         release=args.release,
+        release_window=args.release_window,
         wheel_leg=args.wheel_leg,
         limit=args.limit,
         max_segment=args.max_segment,
@@ -692,6 +705,13 @@ def register(sub: Any) -> None:
         default=True,
         help="give the readout the release branch of the feet's stable slippage D2 (default: on; "
         "--no-release: v8's readout)",
+    )
+    t.add_argument(
+        "--release-window",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="give the readout's D2 regressions and release gate the F/T and IMU samples around the supporting "
+        "force's zero crossing (default: on, v11; --no-release-window: v10's readout)",
     )
     t.add_argument("--wheel-leg", default=None, help="wheel-leg TOML whose sensor noise the augmentation uses")
     t.add_argument("--limit", type=positive_int, default=None, help="train on a random subset of this many impacts")

@@ -19,7 +19,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 
 from monitor.contact.checkpoint import LoadedModel, load_checkpoint
-from monitor.contact.features import STATS_COLS, SegmentError, contact_features, segment_impact_pre
+from monitor.contact.features import STATS_COLS, SegmentError, contact_features, segment_impact_release
 from monitor.status import Level
 
 __all__ = ["ContactEstimate", "ContactEstimator", "shipped_model_dir", "NETS"]
@@ -112,17 +112,29 @@ class ContactEstimator:
         self.imu_rate_hz = float(self.model.meta.get("imu_rate_hz", 400.0))
         self._scale = self.model.input_scale.numpy()
         self.n_stats_cols = int(self.model.meta.get("n_stats_cols", 0))
+        self.n_release_cols = int(self.model.meta.get("n_release_cols", 0))
         # columns of the input matrix: N detail coefficients + the segment statistics (if any)
-        self.n_features = int(self.model.meta["n_features"]) + self.n_stats_cols
+        # + the release block (if any)
+        self.n_features = int(self.model.meta["n_features"]) + self.n_stats_cols + self.n_release_cols
         self._fast = _frozen(self.model.net, self.n_features)
 
-    def features(self, signals: NDArray[np.float64], imu_pre: NDArray[np.float64] | None = None) -> NDArray[np.float32]:
+    def features(
+        self,
+        signals: NDArray[np.float64],
+        imu_pre: NDArray[np.float64] | None = None,
+        release: NDArray[np.float32] | None = None,
+    ) -> NDArray[np.float32]:
         """The network's input matrix (12, n_features) of one segment (L, 12); raises SegmentError.
 
         ``imu_pre``: the aligned IMU rows before the segment (from
         :func:`~monitor.contact.features.segment_impact_pre`); needed by a checkpoint whose
         statistics include the strapdown block (``n_stats_cols`` = ``STATS_COLS``).
+        ``release``: the release block (from
+        :func:`~monitor.contact.features.segment_impact_release`); needed by a checkpoint with
+        ``n_release_cols`` (v11).
         """
+        if self.n_release_cols and release is None:
+            raise SegmentError("this checkpoint's readout needs the release block (segment_impact_release)")
         return contact_features(
             signals,
             self.max_segment,
@@ -130,6 +142,7 @@ class ContactEstimator:
             ft_rate_hz=self.ft_rate_hz,
             imu_pre=imu_pre,
             n_stats_cols=self.n_stats_cols or STATS_COLS,
+            release=release if self.n_release_cols else None,
         )
 
     def impact_features(
@@ -137,10 +150,10 @@ class ContactEstimator:
     ) -> tuple[NDArray[np.float32], tuple[int, int]]:
         """Segmentation + the network's input (12, n_features) of one raw impact, and its segment
         [start, end) in F/T samples; raises SegmentError (bad input: ValueError)."""
-        sig, pre, seg = segment_impact_pre(
+        sig, pre, rel, seg = segment_impact_release(
             ft, imu, ft_t_s, imu_t_s, ft_rate_hz=self.ft_rate_hz, imu_rate_hz=self.imu_rate_hz
         )
-        return self.features(sig, pre), (seg.start, seg.end)
+        return self.features(sig, pre, rel), (seg.start, seg.end)
 
     def predict_features(self, x: NDArray[np.float32]) -> NDArray[np.float64]:
         """(B, 12, N) feature matrices -> (B, 3) predictions (H, D1, D2) [m]."""

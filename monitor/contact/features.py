@@ -63,6 +63,11 @@ __all__ = [
     "tare_window",
     "segment_impact",
     "segment_impact_pre",
+    "segment_impact_release",
+    "release_window",
+    "RELEASE_COLS",
+    "RELEASE_OFFSETS",
+    "RELEASE_CHANNELS",
     "feature_length",
     "dwt_features",
     "impact_features",
@@ -87,6 +92,9 @@ STRAPDOWN_PRE_SAMPLES = 30  # constant-velocity reference window before contact 
 STRAPDOWN_GUARD_SAMPLES = 4  # samples before the detected start that are integrated, not reference (20 ms)
 STRAPDOWN_REST_S = (0.1, 0.3)  # the rest (stance) window after the force peak [s]
 STRAPDOWN_HORIZON_S = 1.2  # the strapdown quantities end at most this long after the force peak [s]
+RELEASE_OFFSETS = (-5, 3)  # the release window: samples k-5 .. k+2 around the F_z zero crossing k (see release_window)
+RELEASE_CHANNELS = (0, 1, 2, 4, 9, 11)  # its channels: F_x, F_y, F_z, T_y, a_x, a_z (the others are zero)
+RELEASE_COLS = RELEASE_OFFSETS[1] - RELEASE_OFFSETS[0] + 1  # the release block: 8 window columns + 1 (crossing)
 MIN_SEGMENT = 16  # fewer contact samples than this (80 ms at 200 Hz) is not an impact
 TARE_SAMPLES = 20  # the F/T tare window: this many samples (100 ms at 200 Hz) ...
 TARE_GUARD_SAMPLES = 4  # ... ending this many samples (20 ms) before the detected contact start
@@ -275,6 +283,31 @@ def find_segment(fz_n: ArrayLike, *, min_threshold_n: float = 2.0, noise_factor:
     return seg
 
 
+def _segment_all(
+    ft: ArrayLike,
+    imu: ArrayLike,
+    ft_t_s: ArrayLike | None,
+    imu_t_s: ArrayLike | None,
+    ft_rate_hz: float,
+    imu_rate_hz: float,
+) -> tuple[NDArray[np.float64], Segment]:
+    """The whole record's tared F/T and aligned IMU channels (n, 12), and the segment (tare in it)."""
+    f = _check(ft, "ft", 6)
+    i = _check(imu, "imu", 6)
+    if not np.all(np.isfinite(f)) or not np.all(np.isfinite(i)):
+        raise SegmentError("NaN or inf in the samples")
+    ft_t = np.arange(f.shape[0]) / ft_rate_hz if ft_t_s is None else np.asarray(ft_t_s, dtype=float)
+    imu_t = np.arange(i.shape[0]) / imu_rate_hz if imu_t_s is None else np.asarray(imu_t_s, dtype=float)
+    if ft_t.shape != (f.shape[0],):
+        raise ValueError(f"ft_t_s: expected shape ({f.shape[0]},), got {ft_t.shape}")
+    seg = find_segment(f[:, 2])
+    lo, hi = tare_window(seg.start)
+    tare = np.median(f[lo:hi], axis=0)
+    aligned = align_imu(ft_t, imu_t, i)
+    full = np.concatenate([f - tare[None, :], aligned], axis=1)
+    return full, Segment(seg.start, seg.end, seg.threshold_n, tuple(float(x) for x in tare))
+
+
 def segment_impact_pre(
     ft: ArrayLike,
     imu: ArrayLike,
@@ -287,23 +320,67 @@ def segment_impact_pre(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], Segment]:
     """:func:`segment_impact`, plus the aligned IMU rows (<= ``pre_samples``, 6) just before the
     segment (at the F/T stamps; fewer where the record starts later), for :func:`strapdown_stats`."""
-    f = _check(ft, "ft", 6)
-    i = _check(imu, "imu", 6)
-    if not np.all(np.isfinite(f)) or not np.all(np.isfinite(i)):
-        raise SegmentError("NaN or inf in the samples")
-    ft_t = np.arange(f.shape[0]) / ft_rate_hz if ft_t_s is None else np.asarray(ft_t_s, dtype=float)
-    imu_t = np.arange(i.shape[0]) / imu_rate_hz if imu_t_s is None else np.asarray(imu_t_s, dtype=float)
-    if ft_t.shape != (f.shape[0],):
-        raise ValueError(f"ft_t_s: expected shape ({f.shape[0]},), got {ft_t.shape}")
     if pre_samples < 0:
         raise ValueError(f"pre_samples must be >= 0, got {pre_samples}")
-    seg = find_segment(f[:, 2])
-    lo, hi = tare_window(seg.start)
-    tare = np.median(f[lo:hi], axis=0)
-    aligned = align_imu(ft_t, imu_t, i)
-    sig = np.concatenate([f - tare[None, :], aligned], axis=1)[seg.start : seg.end]
-    pre = aligned[max(0, seg.start - pre_samples) : seg.start]
-    return sig, pre, Segment(seg.start, seg.end, seg.threshold_n, tuple(float(x) for x in tare))
+    full, seg = _segment_all(ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz)
+    sig = full[seg.start : seg.end]
+    pre = full[max(0, seg.start - pre_samples) : seg.start, 6:]
+    return sig, pre, seg
+
+
+def release_window(full: ArrayLike, start: int, end: int) -> NDArray[np.float32]:
+    """The release block of one impact, shape (12, RELEASE_COLS) (readout-only inputs, v11).
+
+    ``full`` (n, 12): the whole record's tared F/T and aligned IMU channels (as
+    :func:`segment_impact_release` makes them); [``start``, ``end``) the contact segment. With p
+    the detected state 2 (:func:`force_peak_index` in the segment) and k the first sample after
+    p whose tared F_z is <= 0 (the supporting force's zero crossing lies in (k - 1, k]; the
+    record's last sample if none), columns 0 .. RELEASE_COLS - 2 hold the channels
+    ``RELEASE_CHANNELS`` at samples k + RELEASE_OFFSETS[0] .. k + RELEASE_OFFSETS[1] - 1 (indices
+    clamped to the record; the other rows zero); the last column holds, in row 0, F_x linearly
+    interpolated at F_z = 0 between samples k - 1 and k [N] and, in row 1, that interpolation's
+    fraction w in [0, 1]. A foot's stable slippage is D2 = (F_x(t2) - F_x(t3)) / (k_x cos alpha)
+    with t3 the soil force's zero crossing; at 200 Hz the crossing is not resolved, so the
+    readout takes the samples around it (docs/contact.md "Release window").
+    """
+    x = np.asarray(full, dtype=float)
+    if x.ndim != 2 or x.shape[1] != 12:
+        raise ValueError(f"full: expected shape (n, 12), got {x.shape}")
+    n = x.shape[0]
+    if not 0 <= start < end <= n or end - start < 2:
+        raise ValueError(f"segment [{start}, {end}) does not fit a record of {n} samples")
+    p = start + min(max(force_peak_index(x[start:end, 2]), 1), end - start - 1)
+    fz = x[:, 2]
+    after = np.flatnonzero(fz[p + 1 :] <= 0.0)
+    k = p + 1 + int(after[0]) if after.size else n - 1
+    idx = np.clip(np.arange(k + RELEASE_OFFSETS[0], k + RELEASE_OFFSETS[1]), 0, n - 1)
+    out = np.zeros((12, RELEASE_COLS), np.float32)
+    ch = list(RELEASE_CHANNELS)
+    out[ch, : RELEASE_COLS - 1] = x[idx][:, ch].T
+    a, b = fz[k - 1], fz[k]
+    w = float(np.clip(a / (a - b), 0.0, 1.0)) if a > b else 1.0
+    out[0, RELEASE_COLS - 1] = x[k - 1, 0] + w * (x[k, 0] - x[k - 1, 0])
+    out[1, RELEASE_COLS - 1] = w
+    return out
+
+
+def segment_impact_release(
+    ft: ArrayLike,
+    imu: ArrayLike,
+    ft_t_s: ArrayLike | None = None,
+    imu_t_s: ArrayLike | None = None,
+    *,
+    ft_rate_hz: float = 200.0,
+    imu_rate_hz: float = 400.0,
+    pre_samples: int = STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float32], Segment]:
+    """:func:`segment_impact_pre`, plus the release block (:func:`release_window`)."""
+    if pre_samples < 0:
+        raise ValueError(f"pre_samples must be >= 0, got {pre_samples}")
+    full, seg = _segment_all(ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz)
+    sig = full[seg.start : seg.end]
+    pre = full[max(0, seg.start - pre_samples) : seg.start, 6:]
+    return sig, pre, release_window(full, seg.start, seg.end), seg
 
 
 def segment_impact(
@@ -431,8 +508,12 @@ def contact_features(
     ft_rate_hz: float = 200.0,
     imu_pre: ArrayLike | None = None,
     n_stats_cols: int = STATS_COLS,
+    release: ArrayLike | None = None,
 ) -> NDArray[np.float32]:
     """The network's input for one segment: (12, N) DWT details, then (12, n_stats_cols) statistics.
+
+    ``release``: the release block (12, RELEASE_COLS) of :func:`release_window`, appended
+    after the statistics (the readout's own inputs; checkpoints with ``n_release_cols``).
 
     ``stats=False`` gives the paper's matrix alone (:func:`dwt_features`). ``n_stats_cols``:
     ``STATS_COLS`` (the segment statistics, then the strapdown block; needs ``imu_pre``, the
@@ -456,6 +537,11 @@ def contact_features(
     out = np.concatenate([det, st, sd], axis=1)
     if out.shape[1] != det.shape[1] + STATS_COLS:  # pragma: no cover - the layout's own consistency
         raise RuntimeError(f"feature layout: {out.shape[1]} columns, expected {det.shape[1] + STATS_COLS}")
+    if release is not None:
+        r = np.asarray(release, dtype=np.float32)
+        if r.shape != (12, RELEASE_COLS):
+            raise ValueError(f"release: expected shape (12, {RELEASE_COLS}), got {r.shape}")
+        out = np.concatenate([out, r], axis=1)
     return out
 
 
@@ -470,11 +556,25 @@ def impact_features(
     imu_rate_hz: float = 400.0,
     stats: bool = False,
     n_stats_cols: int = STATS_COLS,
+    release: bool = False,
 ) -> tuple[NDArray[np.float32], Segment]:
     """Segmentation + features for one raw impact: the (12, N) matrix (``stats``: (12, N +
-    n_stats_cols), see :func:`contact_features`) and the segment."""
-    sig, pre, seg = segment_impact_pre(ft, imu, ft_t_s, imu_t_s, ft_rate_hz=ft_rate_hz, imu_rate_hz=imu_rate_hz)
-    x = contact_features(sig, max_segment, stats=stats, ft_rate_hz=ft_rate_hz, imu_pre=pre, n_stats_cols=n_stats_cols)
+    n_stats_cols), see :func:`contact_features`; ``release``: then the release block, 12 x
+    RELEASE_COLS, :func:`release_window`) and the segment."""
+    if release and not (stats and n_stats_cols == STATS_COLS):
+        raise ValueError("the release block comes after the full statistics (stats=True, n_stats_cols=STATS_COLS)")
+    sig, pre, rel, seg = segment_impact_release(
+        ft, imu, ft_t_s, imu_t_s, ft_rate_hz=ft_rate_hz, imu_rate_hz=imu_rate_hz
+    )
+    x = contact_features(
+        sig,
+        max_segment,
+        stats=stats,
+        ft_rate_hz=ft_rate_hz,
+        imu_pre=pre,
+        n_stats_cols=n_stats_cols,
+        release=rel if release else None,
+    )
     return x, seg
 
 

@@ -14,7 +14,11 @@ them (mean/std buffers set from the training rows, saved with the weights) and p
 through two fully connected layers; its output joins the two branches' before the last layer.
 With ``readout_modes`` > 0 a mode-gated linear readout of the same standardised statistics
 (:class:`~monitor.contact.readout.ModeReadout`, fitted in closed form after training) is
-blended into the output per mode and parameter.
+blended into the output per mode and parameter. With ``n_release_cols`` > 0 (v11) the input
+carries, after the statistics, that many columns of the release block
+(:func:`~monitor.contact.features.release_window`): the conv branches and the statistics
+sub-pipeline do not see them; standardised by their own buffers, they are appended to the
+readout's input (its D2 regressions and release gate only, :func:`~monitor.contact.readout.fit_readout`).
 """
 
 from __future__ import annotations
@@ -96,7 +100,7 @@ class _StatsBranch(nn.Module):
 
 
 class TwoBranchCNN(nn.Module):
-    """Input (B, 12, N + n_stats_cols) -> output (B, 3) = standardised (H, D1, D2).
+    """Input (B, 12, N + n_stats_cols + n_release_cols) -> output (B, 3) = standardised (H, D1, D2).
 
     ``n_features`` is N, the DWT detail columns (it sets the map side S); ``n_stats_cols``
     (default 0: the paper's network exactly) adds the statistics sub-pipeline;
@@ -105,6 +109,9 @@ class TwoBranchCNN(nn.Module):
     :meth:`~monitor.contact.readout.ModeReadout.set_fit`); ``readout_release`` gives it the
     release branch of the feet's D2 (:class:`~monitor.contact.readout.ModeReadout`).
     """
+
+    release_mean: torch.Tensor
+    release_std: torch.Tensor
 
     def __init__(
         self,
@@ -115,8 +122,11 @@ class TwoBranchCNN(nn.Module):
         branch_dropout: float = 0.0,
         readout_modes: int = 0,
         readout_release: bool = False,
+        n_release_cols: int = 0,
     ) -> None:
         super().__init__()
+        if n_release_cols < 0 or (n_release_cols and not n_stats_cols):
+            raise ValueError(f"n_release_cols must be >= 0 and needs n_stats_cols > 0, got {n_release_cols}")
         if not 0.0 <= branch_dropout < 1.0:
             raise ValueError(f"branch_dropout must be in [0, 1), got {branch_dropout}")
         if n_stats_cols < 0:
@@ -137,16 +147,20 @@ class TwoBranchCNN(nn.Module):
         self.branch_dropout = nn.Dropout(branch_dropout)
         self.head = nn.Linear(2 * hidden + self.stats_hidden, 3)
         self.readout_modes = int(readout_modes)
+        self.n_release_cols = int(n_release_cols)
         self.readout: ModeReadout | None = (
-            ModeReadout(12 * self.n_stats_cols, self.readout_modes, release=readout_release)
+            ModeReadout(12 * (self.n_stats_cols + self.n_release_cols), self.readout_modes, release=readout_release)
             if self.readout_modes
             else None
         )
+        if self.n_release_cols:
+            self.register_buffer("release_mean", torch.zeros(12 * self.n_release_cols))
+            self.register_buffer("release_std", torch.ones(12 * self.n_release_cols))
 
     @property
     def input_width(self) -> int:
-        """Columns of the input matrix: N + n_stats_cols."""
-        return self.n_features + self.n_stats_cols
+        """Columns of the input matrix: N + n_stats_cols + n_release_cols."""
+        return self.n_features + self.n_stats_cols + self.n_release_cols
 
     def set_stats_normalisation(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         """Standardisation of the flattened (12 * n_stats_cols) statistics (from training rows)."""
@@ -155,6 +169,25 @@ class TwoBranchCNN(nn.Module):
         self.stats_branch.mean.copy_(mean.reshape(-1))
         self.stats_branch.std.copy_(std.reshape(-1).clamp_min(1e-6))
 
+    def set_release_normalisation(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Standardisation of the flattened (12 * n_release_cols) release block (from training rows)."""
+        if not self.n_release_cols:
+            raise ValueError("this network has no release block")
+        self.release_mean.copy_(mean.reshape(-1))
+        self.release_std.copy_(std.reshape(-1).clamp_min(1e-6))
+
+    def readout_input(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 12, input_width) -> (B, 12 (n_stats_cols + n_release_cols)): the readout's
+        standardised input (the statistics, then the release block, as :meth:`forward` builds it)."""
+        if self.stats_branch is None:
+            raise ValueError("this network has no statistics sub-pipeline")
+        n, k = self.n_features, self.n_stats_cols
+        z = self.stats_branch.standardise(x[:, :, n : n + k])
+        if not self.n_release_cols:
+            return z
+        r = (x[:, :, n + k :].reshape(x.shape[0], -1) - self.release_mean) / self.release_std.clamp_min(1e-9)
+        return torch.cat([z, r], dim=1)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 3 or x.shape[1] != 12 or x.shape[2] != self.input_width:
             raise ValueError(f"expected input (B, 12, {self.input_width}), got {tuple(x.shape)}")
@@ -162,10 +195,14 @@ class TwoBranchCNN(nn.Module):
         parts = [self.branch_dropout(torch.cat([self.ft_branch(x[:, :6, :n]), self.imu_branch(x[:, 6:, :n])], dim=1))]
         z = None
         if self.stats_branch is not None:
-            z = self.stats_branch.standardise(x[:, :, n:])
+            z = self.stats_branch.standardise(x[:, :, n : n + self.n_stats_cols])
             parts.append(self.stats_branch.net(z))
         out: torch.Tensor = self.head(torch.cat(parts, dim=1))
         if self.readout is not None and z is not None:
+            if self.n_release_cols:
+                k = n + self.n_stats_cols
+                r = (x[:, :, k:].reshape(x.shape[0], -1) - self.release_mean) / self.release_std.clamp_min(1e-9)
+                z = torch.cat([z, r], dim=1)
             out = self.readout(z, out)
         return out
 

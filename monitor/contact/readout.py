@@ -29,6 +29,13 @@ fit predicts the mean and misses both. With ``release`` labels (:func:`release_l
 Newton iterations, :func:`fit_logistic`) and one D2 ridge per branch; its D2 is the ridge of the
 more probable branch (the mode of the conditional distribution, which is what "within 1 mm"
 rewards).
+
+**Release window (v11).** The readout's input can end with the standardised release block
+(:func:`~monitor.contact.features.release_window`: the F/T and IMU samples around the
+supporting force's zero crossing, which tell how much force the cohesion still holds there);
+``fit_readout(..., n_d2_only=...)`` lets those columns into the D2 regressions and the release
+gate only (zero weights in the LDA and the H, D1 regressions), so the module's formula is
+unchanged.
 """
 
 from __future__ import annotations
@@ -166,6 +173,7 @@ def fit_readout(
     release: NDArray[np.bool_] | None = None,
     release_modes: Sequence[str] = (),
     release_lambda: float = RELEASE_GATE_LAMBDA,
+    n_d2_only: int = 0,
 ) -> ReadoutFit:
     """Fit the LDA mode gate and one ridge regression per mode, in closed form (and, with
     ``release``, the release branch of the modes in ``release_modes``).
@@ -191,6 +199,11 @@ def fit_readout(
         of ``release_modes`` with at least ``RELEASE_MIN_ROWS`` rows in each branch gets the
         logistic gate (penalty ``release_lambda``) and a D2 ridge per branch, the other modes
         the plain D2 ridge in both branches.
+    n_d2_only : int
+        The last ``n_d2_only`` columns of ``z`` (the release block, v11) enter only the D2
+        regressions and the release gate: the LDA and the H and D1 regressions get zero
+        weights on them (chosen on the validation folds: they carry the release, and only
+        noise for the other parameters).
     """
     zz = np.asarray(z, dtype=np.float64)
     yy = np.asarray(y, dtype=np.float64)
@@ -205,6 +218,9 @@ def fit_readout(
         raise ValueError(f"shrinkage must be in [0, 1), got {shrinkage}")
     names = tuple(sorted(set(m_arr.tolist()))) if mode_names is None else tuple(mode_names)
     n, d = zz.shape
+    if not 0 <= n_d2_only < d:
+        raise ValueError(f"n_d2_only must be in [0, {d}), got {n_d2_only}")
+    d0 = d - n_d2_only  # the columns of the LDA and of the H, D1 regressions
     cents = np.zeros((len(names), d))
     resid = np.zeros_like(zz)
     ridge_w = np.zeros((len(names), d, 3))
@@ -227,6 +243,10 @@ def fit_readout(
         sd = np.where(sd > 1e-9, sd, 1.0)
         u = (zm - cents[k]) / sd  # within-mode standardised
         w = np.linalg.solve(u.T @ u + lam * np.eye(d), u.T @ (ym - ym.mean(axis=0)))
+        if n_d2_only:
+            u0 = u[:, :d0]
+            w[:, :2] = 0.0
+            w[:d0, :2] = np.linalg.solve(u0.T @ u0 + lam * np.eye(d0), u0.T @ (ym[:, :2] - ym[:, :2].mean(axis=0)))
         ridge_w[k] = w / sd[:, None]
         ridge_b[k] = ym.mean(axis=0) - cents[k] @ ridge_w[k]
         rel_w[k] = ridge_w[k][:, 2][None, :]
@@ -248,10 +268,11 @@ def fit_readout(
             rel_b[k, br] = float(yb.mean() - ub_mean @ wb) - float(cents[k] @ rel_w[k, br])
     if int(sum(np.sum(m_arr == nm) for nm in names)) != n:
         raise ValueError(f"modes: rows of modes other than {names}")
-    cov = resid.T @ resid / n
-    cov = (1.0 - shrinkage) * cov + shrinkage * (np.trace(cov) / d) * np.eye(d)
-    prec_c = np.linalg.solve(cov, cents.T).T  # (M, d): Sigma^-1 mu_m
-    lda_b = -0.5 * np.sum(prec_c * cents, axis=1) + np.log(prior)
+    cov = resid[:, :d0].T @ resid[:, :d0] / n
+    cov = (1.0 - shrinkage) * cov + shrinkage * (np.trace(cov) / d0) * np.eye(d0)
+    prec_c = np.zeros((len(names), d))
+    prec_c[:, :d0] = np.linalg.solve(cov, cents[:, :d0].T).T  # (M, d): Sigma^-1 mu_m (zero on the D2-only columns)
+    lda_b = -0.5 * np.sum(prec_c[:, :d0] * cents[:, :d0], axis=1) + np.log(prior)
     if rel_arr is None:
         return ReadoutFit(names, prec_c, lda_b, ridge_w, ridge_b)
     return ReadoutFit(names, prec_c, lda_b, ridge_w, ridge_b, gate_w, gate_b, rel_w, rel_b)

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from monitor.contact.features import (
     DEFAULT_MAX_SEGMENT,
+    RELEASE_COLS,
     STATS_COLS,
     SegmentError,
     feature_length,
@@ -78,11 +79,12 @@ def build_features(
     progress: bool = False,
     stats: bool = False,
     n_stats_cols: int = STATS_COLS,
+    release: bool = False,
 ) -> FeatureSet:
     """Segment + DWT (+ ``n_stats_cols`` columns of segment statistics if ``stats``: with or
-    without the strapdown block, see :func:`~monitor.contact.features.contact_features`) every
-    impact of an :class:`~monitor.sim.impacts.ImpactDataset`."""
-    n_feat = feature_length(max_segment) + (n_stats_cols if stats else 0)
+    without the strapdown block, see :func:`~monitor.contact.features.contact_features`; with
+    ``release``, then the release block) every impact of an :class:`~monitor.sim.impacts.ImpactDataset`."""
+    n_feat = feature_length(max_segment) + (n_stats_cols if stats else 0) + (RELEASE_COLS if release else 0)
     rows, idx, segs = [], [], []
     failed: dict[int, str] = {}
     it: Any = range(len(ds))
@@ -100,6 +102,7 @@ def build_features(
                 imu_rate_hz=ds.imu_rate_hz,
                 stats=stats,
                 n_stats_cols=n_stats_cols,
+                release=release,
             )
         except SegmentError as e:
             failed[i] = str(e)
@@ -398,6 +401,7 @@ def plan_cnn(
     readout_lambda: float = READOUT_LAMBDA,
     release_stiffness_n_m: float | None = None,
     release_modes: Sequence[str] = (),
+    n_release_cols: int = 0,
 ) -> CnnPlan:
     """The k-fold jobs training the two-branch CNN on ``x`` (n, 12, N) -> ``y_m`` (n, 3) [m].
 
@@ -438,18 +442,29 @@ def plan_cnn(
     readout then gets the release branch for the modes in ``release_modes`` (the feet),
     labelled by :func:`~monitor.contact.readout.release_labels` from the true D2 and the
     statistics' tared F_x at the detected peak (channel 0, column 4 of the statistics).
+
+    ``n_release_cols`` (v11): the last columns of ``x`` after the statistics are the release
+    block (:func:`~monitor.contact.features.release_window`): the networks ignore them (so
+    their weights are those without the block), the readout takes them, standardised on all
+    rows, in its D2 regressions and release gate only (``n_d2_only`` of
+    :func:`~monitor.contact.readout.fit_readout`).
     """
     if loss not in ("std", "mm"):
         raise ValueError(f"loss must be 'std' or 'mm', got {loss!r}")
     if x.ndim != 3 or x.shape[1] != 12 or y_m.shape != (x.shape[0], 3):
         raise ValueError(f"x must be (n, 12, N) and y (n, 3); got {x.shape}, {y_m.shape}")
     torch.manual_seed(seed)
-    n_det = x.shape[2] - n_stats_cols
+    n_det = x.shape[2] - n_stats_cols - n_release_cols
     if not 0 <= n_stats_cols < x.shape[2]:
         raise ValueError(f"n_stats_cols must be in [0, {x.shape[2]}), got {n_stats_cols}")
+    if n_release_cols < 0 or (n_release_cols and not n_stats_cols) or n_det < 1:
+        raise ValueError(f"n_release_cols must be >= 0 (and needs n_stats_cols > 0), got {n_release_cols}")
     scale = np.sqrt(np.mean(x[:, :, :n_det].astype(np.float64) ** 2, axis=(0, 2))) + 1e-9
     xt = torch.from_numpy((x / scale[None, :, None]).astype(np.float32))
-    s_flat = xt[:, :, n_det:].reshape(x.shape[0], -1)
+    s_flat = xt[:, :, n_det : n_det + n_stats_cols].reshape(x.shape[0], -1)
+    r_flat = xt[:, :, n_det + n_stats_cols :].reshape(x.shape[0], -1)
+    r_mean = r_flat.mean(0) if n_release_cols else torch.zeros(0)
+    r_std = r_flat.std(0) if n_release_cols and x.shape[0] > 1 else torch.ones_like(r_mean)
     s_mean = s_flat.mean(0) if n_stats_cols else torch.zeros(0)
     s_std = s_flat.std(0) if n_stats_cols and x.shape[0] > 1 else torch.ones_like(s_mean)
     y_mm = torch.from_numpy((y_m * 1000.0).astype(np.float32))
@@ -472,6 +487,9 @@ def plan_cnn(
         "branch_dropout": float(branch_dropout),
         "stats_mean": s_mean,
         "stats_std": s_std,
+        "n_release_cols": int(n_release_cols),
+        "release_mean": r_mean,
+        "release_std": r_std,
         "hidden": hidden,
         "t_mean": t_mean,
         "t_std": t_std,
@@ -578,12 +596,19 @@ def plan_cnn(
 
 
 def _stats_z(xt: torch.Tensor, common: dict[str, Any]) -> NDArray[np.float64]:
-    """The standardised statistics (n, 12 K) of scaled rows, as the network's statistics branch computes them."""
+    """The standardised statistics (n, 12 K) of scaled rows, as the network's statistics branch
+    computes them (then the standardised release block, if any: the readout's input)."""
     n_det = int(common["n_features"])
-    s = xt[:, :, n_det:].reshape(xt.shape[0], -1).double()
+    k = int(common["n_stats_cols"])
+    s = xt[:, :, n_det : n_det + k].reshape(xt.shape[0], -1).double()
     mean = common["stats_mean"].double()
     std = common["stats_std"].double().clamp_min(1e-6).clamp_min(1e-9)
     z: NDArray[np.float64] = ((s - mean) / std).numpy()
+    if int(common.get("n_release_cols", 0)):
+        r = xt[:, :, n_det + k :].reshape(xt.shape[0], -1).double()
+        rm = common["release_mean"].double()
+        rs = common["release_std"].double().clamp_min(1e-6).clamp_min(1e-9)
+        z = np.concatenate([z, ((r - rm) / rs).numpy()], axis=1)
     return z
 
 
@@ -628,6 +653,7 @@ def _choose_readout(
             mode_names=names,
             release=None if release is None else release[tr],
             release_modes=release_modes,
+            n_d2_only=12 * int(common.get("n_release_cols", 0)),
         )
         if release is not None and fit.gate_w is not None and fit.gate_b is not None:
             g = z_all[va] @ fit.gate_w.T + fit.gate_b
@@ -694,6 +720,7 @@ def _with_readout(
         mode_names=names,
         release=release,
         release_modes=release_modes,
+        n_d2_only=12 * int(common.get("n_release_cols", 0)),
     )
     out = _make_cnn(common, readout_modes=len(names), readout_release=release is not None)
     out.load_state_dict(net.state_dict(), strict=False)
@@ -764,9 +791,12 @@ def _make_cnn(job: dict[str, Any], readout_modes: int = 0, readout_release: bool
         branch_dropout=float(job.get("branch_dropout", 0.0)),
         readout_modes=readout_modes,
         readout_release=readout_release,
+        n_release_cols=int(job.get("n_release_cols", 0)),
     )
     if net.n_stats_cols:
         net.set_stats_normalisation(job["stats_mean"], job["stats_std"])
+    if net.n_release_cols:
+        net.set_release_normalisation(job["release_mean"], job["release_std"])
     return net
 
 
