@@ -302,8 +302,9 @@ def replay(settings: ZenohSettings, log_path: str | Path, prefix: str = "rover",
     ``prefix``. ``log_prefix``: the log's own prefix (default: that of the first sensor
     channel in the log, e.g. ``rover``); channels under another prefix, ground truth
     (``truth/...``) and recorded daemon outputs are not published. Waits (up to
-    ``wait_for_subscribers_s``) until the daemon subscribes to the wheel states before
-    sending. Returns the number of messages published; ``counts`` (if given) receives the
+    ``wait_for_subscribers_s``) until the wheel-state, IMU and command publishers each
+    match a subscriber (the daemon) before sending, and up to 1 s when a wheel-leg channel
+    first appears. Returns the number of messages published; ``counts`` (if given) receives the
     count per output key.
     """
     import zenoh
@@ -325,11 +326,18 @@ def replay(settings: ZenohSettings, log_path: str | Path, prefix: str = "rover",
             # BLOCK: a replay must not lose messages to congestion (live sensors would rather drop)
             return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
 
+        def wait_matched(pub: Any, timeout_s: float) -> None:
+            # a zenoh session sends nothing on a key before it has learnt of a subscriber to it:
+            # without this wait the first samples of each channel could be lost
+            deadline = time.monotonic() + timeout_s
+            while not matched(pub) and time.monotonic() < deadline and not stop.is_set():
+                time.sleep(0.01)
+
         pubs: dict[str, Any] = {name: declare(f"{keys.prefix}/{name}") for name in ("wheels", "imu", "cmd")}
         try:
             deadline = time.monotonic() + wait_for_subscribers_s
-            while not matched(pubs["wheels"]) and time.monotonic() < deadline and not stop.is_set():
-                time.sleep(0.01)
+            for p in pubs.values():     # the daemon subscribes to all three
+                wait_matched(p, max(deadline - time.monotonic(), 0.0))
             t0_wall = time.monotonic()
             t0_log: float | None = None
             for topic, stamp, payload in reader.raw_messages(include_unknown=True):
@@ -346,6 +354,7 @@ def replay(settings: ZenohSettings, log_path: str | Path, prefix: str = "rover",
                 pub = pubs.get(name)
                 if pub is None:
                     pub = pubs[name] = declare(f"{keys.prefix}/{name}")
+                    wait_matched(pub, min(wait_for_subscribers_s, 1.0))   # a leg the daemon may not have
                 if t0_log is None:
                     t0_log = stamp
                 if rate != float("inf"):
