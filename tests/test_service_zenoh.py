@@ -325,7 +325,11 @@ def test_record_and_replay_attached_to_a_running_daemon_round_trip(tmp_path):
     stop, ready = threading.Event(), threading.Event()
     counts: dict = {}
 
+    probes_seen: set = set()
+
     def on_message(key, d):
+        if d.get("stamp_s") == 0.5:
+            probes_seen.add(key)
         if key == "rover/wheels" and d.get("stamp_s") == last:
             stop.set()
 
@@ -335,6 +339,18 @@ def test_record_and_replay_attached_to_a_running_daemon_round_trip(tmp_path):
     th.start()
     try:
         assert ready.wait(10)
+        # handshake: the recorder's subscriptions have reached the daemon once a probe on every key,
+        # sent through the daemon by another client, has arrived (declarations travel asynchronously)
+        probe = {"rover/imu": imu(0.5), "rover/wheels": wheels(list(r.wheel_ids), list(r.motor_ids), 0.5),
+                 "rover/cmd": json.dumps({"stamp_s": 0.5, "speed_m_s": 0.05})}
+        with zenoh.open(zenoh_config(tool)) as s:
+            deadline = time.monotonic() + 10
+            while probes_seen != set(probe):
+                assert time.monotonic() < deadline, f"the recorder never saw the probes: {probes_seen}"
+                for k, payload in probe.items():
+                    if k not in probes_seen:
+                        s.put(k, payload)
+                time.sleep(0.05)
         sent: dict = {}
         replay(tool, src, rate=5.0, counts=sent)
         assert sent == {"rover/imu": n, "rover/wheels": n, "rover/cmd": n // 5}
@@ -343,5 +359,8 @@ def test_record_and_replay_attached_to_a_running_daemon_round_trip(tmp_path):
         stop.set()
         th.join(20)
         stop_daemon(proc)
-    topics = [t for t, _, _ in LogReader(out).raw_messages()]
-    assert {k: topics.count(k) for k in sent} == sent
+    got: dict = {}
+    for t, _, payload in LogReader(out).raw_messages():
+        if json.loads(payload)["stamp_s"] >= 1.0:        # the replayed drive, not the probes
+            got[t] = got.get(t, 0) + 1
+    assert got == sent
