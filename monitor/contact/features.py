@@ -290,8 +290,12 @@ def _segment_all(
     imu_t_s: ArrayLike | None,
     ft_rate_hz: float,
     imu_rate_hz: float,
+    pre_samples: int = 0,
 ) -> tuple[NDArray[np.float64], Segment]:
-    """The whole record's tared F/T and aligned IMU channels (n, 12), and the segment (tare in it)."""
+    """The whole record's tared F/T and aligned IMU channels (n, 12), and the segment (tare in it).
+    ``pre_samples``: what the caller will cut before the segment (checked first: >= 0)."""
+    if pre_samples < 0:
+        raise ValueError(f"pre_samples must be >= 0, got {pre_samples}")
     f = _check(ft, "ft", 6)
     i = _check(imu, "imu", 6)
     if not np.all(np.isfinite(f)) or not np.all(np.isfinite(i)):
@@ -320,12 +324,14 @@ def segment_impact_pre(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], Segment]:
     """:func:`segment_impact`, plus the aligned IMU rows (<= ``pre_samples``, 6) just before the
     segment (at the F/T stamps; fewer where the record starts later), for :func:`strapdown_stats`."""
-    if pre_samples < 0:
-        raise ValueError(f"pre_samples must be >= 0, got {pre_samples}")
-    full, seg = _segment_all(ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz)
-    sig = full[seg.start : seg.end]
-    pre = full[max(0, seg.start - pre_samples) : seg.start, 6:]
+    full, seg = _segment_all(ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz, pre_samples)
+    sig, pre = _cut(full, seg, pre_samples)
     return sig, pre, seg
+
+
+def _cut(full: NDArray[np.float64], seg: Segment, pre_samples: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The segment's rows of ``full`` and the IMU rows of the ``pre_samples`` before it."""
+    return full[seg.start : seg.end], full[max(0, seg.start - pre_samples) : seg.start, 6:]
 
 
 def release_window(full: ArrayLike, start: int, end: int) -> NDArray[np.float32]:
@@ -375,11 +381,8 @@ def segment_impact_release(
     pre_samples: int = STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float32], Segment]:
     """:func:`segment_impact_pre`, plus the release block (:func:`release_window`)."""
-    if pre_samples < 0:
-        raise ValueError(f"pre_samples must be >= 0, got {pre_samples}")
-    full, seg = _segment_all(ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz)
-    sig = full[seg.start : seg.end]
-    pre = full[max(0, seg.start - pre_samples) : seg.start, 6:]
+    full, seg = _segment_all(ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz, pre_samples)
+    sig, pre = _cut(full, seg, pre_samples)
     return sig, pre, release_window(full, seg.start, seg.end), seg
 
 
