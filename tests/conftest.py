@@ -33,3 +33,17 @@ def dry_sand():
     from monitor.config import load_soil
 
     return load_soil("dry_sand")
+
+
+def unit_norm():
+    """Identity normalisation buffers of a contact checkpoint (12 channels, 3 targets)."""
+    import torch
+
+    return dict(input_scale=torch.ones(12), input_mean=torch.zeros(12), target_mean=torch.zeros(3),
+                target_std=torch.ones(3))
+
+
+def readout_meta(n_features, n_stats_cols, modes, **extra):
+    """Checkpoint metadata of a small two-branch CNN with a readout (hidden 4, max segment 320)."""
+    return {"n_features": n_features, "hidden": 4, "max_segment": 320, "n_stats_cols": n_stats_cols,
+            "readout_modes": list(modes), **extra}

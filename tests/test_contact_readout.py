@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import readout_meta, unit_norm
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -141,10 +142,8 @@ def test_network_with_readout_checkpoint_roundtrip(tmp_path) -> None:
     plain.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith("readout.")})
     with torch.no_grad():
         assert not torch.allclose(net(x), plain(x))  # the readout acts
-    norm = dict(
-        input_scale=torch.ones(12), input_mean=torch.zeros(12), target_mean=torch.zeros(3), target_std=torch.ones(3)
-    )
-    meta = {"n_features": nf, "hidden": 4, "max_segment": 320, "n_stats_cols": STATS_COLS, "readout_modes": list(MODES)}
+    norm = unit_norm()
+    meta = readout_meta(nf, STATS_COLS, MODES)
     p = tmp_path / "r.safetensors"
     save_checkpoint(p, net, "two_branch_cnn", meta=meta, **norm)
     m = load_checkpoint(p)
@@ -310,17 +309,8 @@ def test_release_checkpoint_roundtrip_and_metadata(tmp_path) -> None:
     z, y, modes, branch = _bimodal(20, 12 * STATS_COLS, rng)
     assert net.readout is not None
     net.readout.set_fit(fit_readout(z, y, modes, release=branch, release_modes=MODES[1:]), np.ones((3, 3)))
-    norm = dict(
-        input_scale=torch.ones(12), input_mean=torch.zeros(12), target_mean=torch.zeros(3), target_std=torch.ones(3)
-    )
-    meta = {
-        "n_features": nf,
-        "hidden": 4,
-        "max_segment": 320,
-        "n_stats_cols": STATS_COLS,
-        "readout_modes": list(MODES),
-        "readout_release": True,
-    }
+    norm = unit_norm()
+    meta = readout_meta(nf, STATS_COLS, MODES, readout_release=True)
     p = tmp_path / "r.safetensors"
     save_checkpoint(p, net, "two_branch_cnn", meta=meta, **norm)
     x = torch.from_numpy(rng.normal(0.0, 1.0, (4, 12, nf + STATS_COLS))).float()

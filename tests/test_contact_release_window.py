@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import readout_meta, unit_norm
 
 from monitor.contact.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from monitor.contact.features import (
@@ -109,17 +110,8 @@ def test_network_with_release_block_checkpoint_roundtrip(tmp_path) -> None:
     assert z.shape == (4, d0 + de)
     torch.testing.assert_close(z[:, d0:], (x[:, :, -nr:].reshape(4, -1) - 0.5) / 2.0)
     assert not torch.allclose(y2[:, 2], y0[:, 2])
-    norm = dict(
-        input_scale=torch.ones(12), input_mean=torch.zeros(12), target_mean=torch.zeros(3), target_std=torch.ones(3)
-    )
-    meta = {
-        "n_features": nf,
-        "hidden": 4,
-        "max_segment": 320,
-        "n_stats_cols": STATS_COLS,
-        "readout_modes": list(MODES),
-        "n_release_cols": nr,
-    }
+    norm = unit_norm()
+    meta = readout_meta(nf, STATS_COLS, MODES, n_release_cols=nr)
     p = tmp_path / "r.safetensors"
     save_checkpoint(p, net, "two_branch_cnn", meta=meta, **norm)
     with torch.no_grad():
