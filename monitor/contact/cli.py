@@ -364,8 +364,10 @@ def evaluate_models(model_dir: Path, data: Path, pre_contact_s: float | None = N
         PAPER_TABLE_III,
         PAPER_TABLE_IV,
         PAPER_TABLE_V,
+        TABLE_III_TARGETS,
         mean_parameters,
         score,
+        table_iii_summary,
     )
     from monitor.contact.training import ref27_inputs
     from monitor.sim.impacts import load_dataset
@@ -393,13 +395,16 @@ def evaluate_models(model_dir: Path, data: Path, pre_contact_s: float | None = N
             split = "test (20 %)"
         ok, pred, failed = _predict_dataset(model_dir, net, ds, rows, pre_contact_s)
         true = ds.targets_m()[ok]
+        scores = score(pred, true, ds.mode[ok])
+        paper_iii = {m: v[key] for m, v in PAPER_TABLE_III.items()}
         res: dict[str, Any] = {
             "net": net,
             "split": split,
             "impacts": int(rows.size),
             "failed": failed,
-            "scores": score(pred, true, ds.mode[ok]),
-            "paper_table_iii": {m: v[key] for m, v in PAPER_TABLE_III.items()},
+            "scores": scores,
+            "paper_table_iii": paper_iii,
+            "table_iii_summary": table_iii_summary(scores, paper_iii, TABLE_III_TARGETS.get(key)),
         }
         if key == "em":
             zero = np.abs(ds.meta["slope_rad"]) < 1e-9
@@ -455,6 +460,18 @@ def _print_report(rep: dict[str, Any]) -> None:
                 f"{_fmt(pap.get('D2', math.nan)):>6s}              {d['H'] * 1e3:6.3f} {d['D1'] * 1e3:6.3f} "
                 f"{d['D2'] * 1e3:6.3f}"
             )
+        sm = res.get("table_iii_summary")
+        if sm:
+            line = (
+                f"Table III summary: mean of {sm['cells']} cells {sm['cell_mean']:.3f} "
+                f"(paper {_fmt(sm['paper_cell_mean'])}), worst {sm['cell_min']:.3f} ({sm['cell_min_at']}), "
+                f"pooled {sm['pooled']:.3f}"
+            )
+            if "target" in sm:
+                below = ", ".join(sm["cells_below_target"]) or "none"
+                mean_ok = "met" if sm["cell_mean_meets_target"] else "MISSED"
+                line += f"; target {sm['target']:.2f}: cell mean {mean_ok}, cells below it: {below}"
+            print(line)
         if "table_iv_truth_m" in res:
             print("Table IV (slope 0, ground truth means [m]; paper in brackets):")
             for mode, v in res["table_iv_truth_m"].items():

@@ -4,7 +4,9 @@
   1 mm of the ground truth, per motion mode and parameter;
 * Dist (Table V): mean Euclidean distance between prediction and truth per parameter
   (for a scalar parameter, the mean absolute error) [m];
-* mean contact parameters per mode (Table IV).
+* mean contact parameters per mode (Table IV);
+* the dataset-level summary of Table III (the mean of its mode x parameter cells, the paper's
+  "average accuracy", the worst cell and the pooled fraction) against the issue's targets.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ __all__ = [
     "PAPER_TABLE_III",
     "PAPER_TABLE_IV",
     "PAPER_TABLE_V",
+    "TABLE_III_TARGETS",
+    "table_iii_summary",
 ]
 
 PARAMS: tuple[str, ...] = ("H", "D1", "D2")
@@ -55,6 +59,11 @@ PAPER_TABLE_V: Mapping[str, Mapping[str, float]] = {
     "ref27": {"D1": 0.000962, "D2": 0.000813, "H": 0.0000773},
     "cnn": {"D1": 0.000526, "D2": 0.000679, "H": 0.000517},
 }
+
+
+# Issue 5's targets for the fraction within 1 mm, per dataset. The paper's own averages over its
+# nine cells are 0.986 (Nm) and 0.974 (mixture); its cells range 0.96-0.997.
+TABLE_III_TARGETS: Mapping[str, float] = {"nm": 0.98, "mixture": 0.97}
 
 
 def _pair(pred_m: ArrayLike, true_m: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -111,3 +120,54 @@ def mean_parameters(values_m: ArrayLike, modes: Sequence[str]) -> dict[str, dict
     return {
         mode: {k: float(np.mean(v[m == mode, j])) for j, k in enumerate(PARAMS)} for mode in sorted(set(m.tolist()))
     }
+
+
+def table_iii_summary(
+    scores: Mapping[str, Any],
+    paper: Mapping[str, Mapping[str, float]] | None = None,
+    target: float | None = None,
+) -> dict[str, Any]:
+    """Dataset-level figures of one Table III column, from :func:`score`'s output.
+
+    ``scores``: per mode ``{"n", "within": {param: fraction}}`` (an ``"all"`` entry, if present,
+    is not a cell); ``paper``: the paper's cells of the same column, ``{mode: {param:
+    fraction}}``; ``target``: the fraction to compare with. Returns the mean of the cells
+    (``cell_mean``: what the paper calls its average accuracy), the worst cell (``cell_min``,
+    ``cell_min_at`` "mode/param"), the fraction of all (impact, parameter) predictions within the
+    threshold (``pooled``: the cells weighted by their impact counts), the number of cells
+    (``cells``), the paper's cell mean over the same cells (``paper_cell_mean``, None without
+    ``paper``), and with ``target`` the cells below it (``cells_below_target``, "mode/param") and
+    whether the cell mean and the worst cell reach it. Cells without impacts are skipped; raises
+    ValueError when none is left or a fraction lies outside [0, 1].
+    """
+    cells: list[tuple[str, float, int]] = []
+    for mode, s in scores.items():
+        if mode == "all" or int(s.get("n", 0)) <= 0:
+            continue
+        for k in PARAMS:
+            v = float(s["within"][k])
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"scores[{mode!r}].within[{k!r}] = {v}: a fraction lies in [0, 1]")
+            cells.append((f"{mode}/{k}", v, int(s["n"])))
+    if not cells:
+        raise ValueError("scores: no mode with impacts")
+    vals = np.array([c[1] for c in cells])
+    w = np.array([c[2] for c in cells], dtype=float)
+    worst = int(np.argmin(vals))
+    out: dict[str, Any] = {
+        "cells": len(cells),
+        "cell_mean": float(vals.mean()),
+        "cell_min": float(vals[worst]),
+        "cell_min_at": cells[worst][0],
+        "pooled": float(np.sum(vals * w) / np.sum(w)),
+        "paper_cell_mean": None,
+    }
+    if paper is not None:
+        pv = [float(paper[c[0].split("/")[0]][c[0].split("/")[1]]) for c in cells]
+        out["paper_cell_mean"] = float(np.mean(pv))
+    if target is not None:
+        out["target"] = float(target)
+        out["cells_below_target"] = [c[0] for c in cells if c[1] < target]
+        out["cell_mean_meets_target"] = bool(out["cell_mean"] >= target)
+        out["every_cell_meets_target"] = bool(out["cell_min"] >= target)
+    return out
