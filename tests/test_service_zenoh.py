@@ -327,11 +327,18 @@ def test_record_and_replay_attached_to_a_running_daemon_round_trip(tmp_path):
 
     probes_seen: set = set()
 
+    # the last message of each key: messages on different keys may arrive out of their send order,
+    # so stopping at the last wheel state alone could leave the last IMU sample unrecorded
+    lasts = {"rover/imu": last, "rover/wheels": last, "rover/cmd": 1.0 + (n - 1) // 5 * 5 * r.sample_period_s}
+    lasts_seen: set = set()
+
     def on_message(key, d):
         if d.get("stamp_s") == 0.5:
             probes_seen.add(key)
-        if key == "rover/wheels" and d.get("stamp_s") == last:
-            stop.set()
+        if d.get("stamp_s") == lasts.get(key):
+            lasts_seen.add(key)
+            if lasts_seen == set(lasts):
+                stop.set()
 
     tool = client_settings([f"tcp/127.0.0.1:{port}"])
     th = threading.Thread(target=lambda: counts.update(record(tool, ["rover/wheels", "rover/imu", "rover/cmd"], out,
@@ -354,7 +361,7 @@ def test_record_and_replay_attached_to_a_running_daemon_round_trip(tmp_path):
         sent: dict = {}
         replay(tool, src, rate=5.0, counts=sent)
         assert sent == {"rover/imu": n, "rover/wheels": n, "rover/cmd": n // 5}
-        assert stop.wait(20), "the recorder never received the last wheel state"
+        assert stop.wait(20), f"the recorder never received the last message of each key: {lasts_seen}"
     finally:
         stop.set()
         th.join(20)
