@@ -145,3 +145,26 @@ def test_predict_refuses_a_negative_impact_index(tmp_path, capsys) -> None:
     save_dataset(tmp_path / "one.npz", imp)
     assert main(["contact", "predict", str(shipped_model_dir()), f"{tmp_path / 'one.npz'}:-1"]) == 2
     assert "index -1 out of range" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("flag", "pitch"), [([], True), (["--no-release-pitch"], False)])
+def test_train_release_pitch_option_reaches_the_features(tmp_path, monkeypatch, flag, pitch) -> None:
+    """`--no-release-pitch` trains v11's readout (the release block's pitch row left empty)."""
+    import monitor.contact.training as training
+    import monitor.sim.impacts as impacts
+
+    class Stop(Exception):
+        pass
+
+    seen: dict = {}
+
+    def fake_build(ds, max_segment, **kw):
+        seen.update(kw)
+        raise Stop
+
+    (tmp_path / "nm.npz").write_bytes(b"")
+    monkeypatch.setattr(impacts, "load_dataset", lambda path: object())
+    monkeypatch.setattr(training, "build_features", fake_build)
+    with pytest.raises(Stop):
+        main(["contact", "train", str(tmp_path), "-o", str(tmp_path / "m"), "--nets", "normal", "-q", *flag])
+    assert seen["release"] is True and seen["pitch"] is pitch

@@ -263,8 +263,10 @@ def test_shipped_estimator_and_bad_input() -> None:
     with torch.no_grad():
         eager = est.model.net(torch.from_numpy(x / est.model.input_scale.numpy()[None, :, None]))
     eager_m = (eager * est.model.target_std + est.model.target_mean).numpy() / 1000.0
-    np.testing.assert_allclose(est.predict_features(x), eager_m, atol=1e-6)
-    np.testing.assert_allclose(est.predict_features(x[:1]), eager_m[:1], atol=1e-6)
+    # float32 in both, summed in another order: 1e-6 relative (random inputs can give outputs of
+    # hundreds of metres, where 1e-6 m absolute is below float32's resolution)
+    np.testing.assert_allclose(est.predict_features(x), eager_m, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(est.predict_features(x[:1]), eager_m[:1], rtol=1e-6, atol=1e-6)
     with pytest.raises(ValueError, match=r"\(B, 12,"):
         est.predict_features(x[:, :, :10])
 

@@ -254,8 +254,12 @@ def test_record_skips_out_of_range_stamps_and_a_foreign_clock_does_not_pin_log_t
     counts: dict = {}
     errors: list = []
 
-    def on_message(key, d):
-        if key == "rover/end":
+    seen: set = set()
+
+    def on_message(key, d):   # the end marker, the last wheel state and the Unix-time message (keys may
+        if key == "rover/end" or d.get("stamp_s") == 1.29 or (key == "rover/mode" and d["stamp_s"] > 1e9):
+            seen.add(key)     # arrive out of their send order)
+        if seen == {"rover/end", "rover/wheels", "rover/mode"}:
             stop.set()
 
     def go():

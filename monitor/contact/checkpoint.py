@@ -4,7 +4,8 @@ A checkpoint holds the network's tensors plus the normalisation tensors ``norm.*
 (input scale, target mean/std), and string metadata: format version, architecture
 (``kind``, ``n_features``, ``hidden``, ``max_segment``, optionally ``n_stats_cols`` and
 ``stats_hidden`` for the segment-statistics sub-pipeline, ``readout_modes`` (the mode names)
-for the mode-gated linear readout, ``readout_release`` (bool) for its release branch),
+for the mode-gated linear readout, ``readout_release`` (bool) for its release branch,
+``n_release_cols`` for the release block and ``release_pitch`` (bool, v12) for its pitch row),
 training summary, and
 ``sha256`` over the tensors (names, dtypes, shapes, bytes). :func:`load_checkpoint`
 refuses a file that is not safetensors, whose hash does not match (tampered), or whose
@@ -81,6 +82,9 @@ def _build(kind: str, meta: Mapping[str, Any]) -> torch.nn.Module:
             raise CheckpointError(f"n_release_cols must be 0 or {RELEASE_COLS} (the release block), got {n_rel!r}")
         if n_rel and n_stats != STATS_COLS:
             raise CheckpointError(f"the release block needs the full statistics (n_stats_cols = {STATS_COLS})")
+        pitch = meta.get("release_pitch", False)
+        if not isinstance(pitch, bool) or (pitch and not n_rel):
+            raise CheckpointError(f"release_pitch must be a boolean (true only with n_release_cols), got {pitch!r}")
         return TwoBranchCNN(
             int(meta["n_features"]),
             hidden=int(meta["hidden"]),
@@ -89,6 +93,7 @@ def _build(kind: str, meta: Mapping[str, Any]) -> torch.nn.Module:
             readout_modes=len(readout),
             readout_release=release,
             n_release_cols=int(n_rel),
+            release_pitch=pitch,
         )
     if kind == "ref27":
         return Ref27Net(hidden=int(meta["hidden"]))
@@ -106,8 +111,16 @@ def save_checkpoint(
     target_std: torch.Tensor,
     meta: Mapping[str, Any],
 ) -> None:
-    """Write ``net`` and its normalisation as safetensors with JSON-encoded metadata."""
+    """Write ``net`` and its normalisation as safetensors with JSON-encoded metadata.
+
+    A network whose release block has the pitch row (``release_pitch``, v12) gets
+    ``release_pitch: true`` in its metadata whatever ``meta`` says (the estimator builds its
+    input from it).
+    """
     from safetensors.torch import save_file
+
+    if getattr(net, "release_pitch", False):
+        meta = {**dict(meta), "release_pitch": True}
 
     tensors = {f"net.{k}": v.detach().contiguous().cpu().float() for k, v in net.state_dict().items()}
     tensors.update(

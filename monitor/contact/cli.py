@@ -84,6 +84,7 @@ def train_models(
     readout_lambda: float | None = None,
     release: bool = True,
     release_window: bool = True,
+    release_pitch: bool = True,
 ) -> dict[str, Any]:
     """Train the normal-terrain and millet nets (+ the ref. [27] baseline on driving-wheel data).
 
@@ -98,7 +99,10 @@ def train_models(
     ``release_window`` (the default, v11; needs the release branch and the strapdown statistics)
     the readout's D2 regressions and release gate also take the release block
     (:func:`~monitor.contact.features.release_window`: the F/T and IMU samples around the
-    supporting force's zero crossing), which the networks do not see.
+    supporting force's zero crossing), which the networks do not see; with ``release_pitch``
+    (the default, v12; needs the release window) that block's pitch row is filled
+    (:func:`~monitor.contact.features.release_pitch`: the soil shear from the integrated gyro)
+    and the feet's D2 regressions correct its physical estimate.
     """
     import numpy as np
     import torch
@@ -147,6 +151,7 @@ def train_models(
         "readout_lambda": lam if readout else None,
         "readout_release": bool(readout and release),
         "n_release_cols": n_rel,
+        "release_pitch": bool(n_rel and release_pitch),
         "nets": {},
     }
     prepared: list[dict[str, Any]] = []
@@ -160,7 +165,13 @@ def train_models(
             rng = np.random.default_rng(seed)
             ds = ds.subset(np.sort(rng.permutation(len(ds))[:limit]))
         fs = build_features(
-            ds, max_segment, progress=progress, stats=stats, n_stats_cols=n_stats or STATS_COLS, release=n_rel > 0
+            ds,
+            max_segment,
+            progress=progress,
+            stats=stats,
+            n_stats_cols=n_stats or STATS_COLS,
+            release=n_rel > 0,
+            pitch=n_rel > 0 and release_pitch,
         )
         t_feat = time.perf_counter() - t0
         modes = ds.mode[fs.index]
@@ -567,6 +578,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         readout_lambda=args.readout_lambda,
         release=args.release,
         release_window=args.release_window,
+        release_pitch=args.release_pitch,
         wheel_leg=args.wheel_leg,
         limit=args.limit,
         max_segment=args.max_segment,
@@ -729,6 +741,13 @@ def register(sub: Any) -> None:
         default=True,
         help="give the readout's D2 regressions and release gate the F/T and IMU samples around the supporting "
         "force's zero crossing (default: on, v11; --no-release-window: v10's readout)",
+    )
+    t.add_argument(
+        "--release-pitch",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fill the release block's pitch row (the soil shear from the integrated gyro) and correct its "
+        "physical D2 estimate in the feet's D2 regressions (default: on, v12; --no-release-pitch: v11's readout)",
     )
     t.add_argument("--wheel-leg", default=None, help="wheel-leg TOML whose sensor noise the augmentation uses")
     t.add_argument("--limit", type=positive_int, default=None, help="train on a random subset of this many impacts")

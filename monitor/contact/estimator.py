@@ -19,7 +19,13 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 
 from monitor.contact.checkpoint import LoadedModel, load_checkpoint
-from monitor.contact.features import STATS_COLS, SegmentError, contact_features, segment_impact_release
+from monitor.contact.features import (
+    PITCH_ROW,
+    STATS_COLS,
+    SegmentError,
+    contact_features,
+    segment_impact_release,
+)
 from monitor.status import Level
 
 __all__ = ["ContactEstimate", "ContactEstimator", "shipped_model_dir", "NETS"]
@@ -113,6 +119,8 @@ class ContactEstimator:
         self._scale = self.model.input_scale.numpy()
         self.n_stats_cols = int(self.model.meta.get("n_stats_cols", 0))
         self.n_release_cols = int(self.model.meta.get("n_release_cols", 0))
+        # v12: the release block's pitch row (features.release_pitch) is part of the input
+        self.release_pitch = bool(self.model.meta.get("release_pitch", False))
         # columns of the input matrix: N detail coefficients + the segment statistics (if any)
         # + the release block (if any)
         self.n_features = int(self.model.meta["n_features"]) + self.n_stats_cols + self.n_release_cols
@@ -131,10 +139,19 @@ class ContactEstimator:
         statistics include the strapdown block (``n_stats_cols`` = ``STATS_COLS``).
         ``release``: the release block (from
         :func:`~monitor.contact.features.segment_impact_release`); needed by a checkpoint with
-        ``n_release_cols`` (v11).
+        ``n_release_cols`` (v11). Its pitch row (``PITCH_ROW``, v12) is used by a checkpoint
+        with ``release_pitch`` (it must then be filled) and zeroed for the others (v11's layout).
         """
         if self.n_release_cols and release is None:
             raise SegmentError("this checkpoint's readout needs the release block (segment_impact_release)")
+        if self.n_release_cols and release is not None:
+            release = np.array(release, dtype=np.float32)
+            if release.ndim != 2 or release.shape[0] != 12:
+                raise ValueError(f"release: expected shape (12, k), got {release.shape}")
+            if not self.release_pitch:
+                release[PITCH_ROW] = 0.0
+            elif not np.any(release[PITCH_ROW]):
+                raise SegmentError("this checkpoint's readout needs the release block's pitch row (pitch=True)")
         return contact_features(
             signals,
             self.max_segment,
@@ -151,7 +168,13 @@ class ContactEstimator:
         """Segmentation + the network's input (12, n_features) of one raw impact, and its segment
         [start, end) in F/T samples; raises SegmentError (bad input: ValueError)."""
         sig, pre, rel, seg = segment_impact_release(
-            ft, imu, ft_t_s, imu_t_s, ft_rate_hz=self.ft_rate_hz, imu_rate_hz=self.imu_rate_hz
+            ft,
+            imu,
+            ft_t_s,
+            imu_t_s,
+            ft_rate_hz=self.ft_rate_hz,
+            imu_rate_hz=self.imu_rate_hz,
+            pitch=self.release_pitch,
         )
         return self.features(sig, pre, rel), (seg.start, seg.end)
 

@@ -24,7 +24,11 @@ log duration and the two phase durations; then ``STRAPDOWN_COLS`` of a strapdown
 estimate from the IMU (:func:`strapdown_stats`, 2026-12-12): gyro-integrated attitude, gravity
 referenced on the pre-contact samples, the velocity change through the entry (the carriage's
 forward speed V that the foot loses) and the foot's travel to state 2.
-:func:`contact_features` returns ``[details (N) | statistics (STATS_COLS)]``.
+:func:`contact_features` returns ``[details (N) | statistics (STATS_COLS)]``, then, for the
+readout only, the release block (12, RELEASE_COLS) of :func:`segment_impact_release`: the F/T and
+IMU samples around the supporting force's zero crossing (:func:`release_window`, v11) and, in
+row ``PITCH_ROW``, the soil shear read from the integrated gyro through the leg's pitch
+compliance with the physical stable-slippage estimate built from it (:func:`release_pitch`, v12).
 """
 
 from __future__ import annotations
@@ -68,6 +72,10 @@ __all__ = [
     "RELEASE_COLS",
     "RELEASE_OFFSETS",
     "RELEASE_CHANNELS",
+    "release_pitch",
+    "PITCH_ROW",
+    "PITCH_NAMES",
+    "PITCH_STIFFNESS_N_RAD",
     "feature_length",
     "dwt_features",
     "impact_features",
@@ -95,6 +103,25 @@ STRAPDOWN_HORIZON_S = 1.2  # the strapdown quantities end at most this long afte
 RELEASE_OFFSETS = (-5, 3)  # the release window: samples k-5 .. k+2 around the F_z zero crossing k (see release_window)
 RELEASE_CHANNELS = (0, 1, 2, 4, 9, 11)  # its channels: F_x, F_y, F_z, T_y, a_x, a_z (the others are zero)
 RELEASE_COLS = RELEASE_OFFSETS[1] - RELEASE_OFFSETS[0] + 1  # the release block: 8 window columns + 1 (crossing)
+PITCH_ROW = 7  # the release block's gyro-y row (zero in v11) holds the pitch quantities (v12, see release_pitch)
+PITCH_NAMES: tuple[str, ...] = (
+    "kx_d2_n",  # k_x D2 [N]: the physical estimate (release first / crossing first, hedged)
+    "kx_d2_release_first_n",  # k_x D2 if the contact is lost before the world-vertical force reaches zero [N]
+    "kx_d2_crossing_n",  # k_x D2 if the world-vertical force reaches zero first (uphill, cohesion) [N]
+    "lead_s",  # how long that crossing precedes the release [s] (0: no crossing)
+    "shear_state2_n",  # s_x at the detected state 2 [N]
+    "grade_load_n",  # N(t2) tan(alpha_x) [N]
+    "hold_n",  # s_x extrapolated to N = 0: what cohesion holds at the release [N]
+    "grade_rad",  # alpha_x, the grade along the motion from the stance's forces [rad]
+    "crossing",  # 1.0 when the crossing precedes the release, else 0.0
+)
+PITCH_STIFFNESS_N_RAD = 400.0  # the leg's pitch compliance: soil shear per radian of foot pitch [assumed, as simulated]
+PITCH_LINE_BOUNDARIES = 4  # gyro-sample boundaries before the release jump on which s_x is fitted against N
+PITCH_FIT_SAMPLES = 3  # F/T samples before the release block on which N(t) is fitted (a line)
+PITCH_MIN_GRADE_RAD = 0.022  # |alpha_x| below this (1.3 deg) is level: no crossing before the release
+PITCH_LEAD_SURE_S = 0.6e-3  # a crossing that leads the release by more than this is taken (see release_pitch)
+PITCH_LEAD_SPLIT_S = 0.3e-3  # ... between 0 and PITCH_LEAD_SURE_S: the midpoint, or the likelier case
+PITCH_HEDGE_GAP_N = 3.8  # the midpoint when the two cases differ by less than this (1.9 mm at k_x = 2 kN/m)
 MIN_SEGMENT = 16  # fewer contact samples than this (80 ms at 200 Hz) is not an impact
 TARE_SAMPLES = 20  # the F/T tare window: this many samples (100 ms at 200 Hz) ...
 TARE_GUARD_SAMPLES = 4  # ... ending this many samples (20 ms) before the detected contact start
@@ -349,6 +376,11 @@ def release_window(full: ArrayLike, start: int, end: int) -> NDArray[np.float32]
     with t3 the soil force's zero crossing; at 200 Hz the crossing is not resolved, so the
     readout takes the samples around it (docs/contact.md "Release window").
     """
+    return _release_window(full, start, end)[0]
+
+
+def _release_window(full: ArrayLike, start: int, end: int) -> tuple[NDArray[np.float32], int]:
+    """:func:`release_window` and the detected state 2 (F/T sample index) it used."""
     x = np.asarray(full, dtype=float)
     if x.ndim != 2 or x.shape[1] != 12:
         raise ValueError(f"full: expected shape (n, 12), got {x.shape}")
@@ -367,7 +399,182 @@ def release_window(full: ArrayLike, start: int, end: int) -> NDArray[np.float32]
     w = float(np.clip(a / (a - b), 0.0, 1.0)) if a > b else 1.0
     out[0, RELEASE_COLS - 1] = x[k - 1, 0] + w * (x[k, 0] - x[k - 1, 0])
     out[1, RELEASE_COLS - 1] = w
-    return out
+    return out, p
+
+
+def _line(u: NDArray[np.float64], v: NDArray[np.float64]) -> tuple[float, float]:
+    """Least-squares line v = slope u + intercept through a few points (slope 0 when u does not vary)."""
+    us, vs = u.tolist(), v.tolist()
+    mu, mv = sum(us) / len(us), sum(vs) / len(vs)
+    ss = sum((a - mu) ** 2 for a in us)
+    slope = sum((a - mu) * (b - mv) for a, b in zip(us, vs, strict=True)) / ss if ss > 1e-300 else 0.0
+    return slope, mv - slope * mu
+
+
+def release_pitch(
+    full: ArrayLike,
+    start: int,
+    end: int,
+    imu: ArrayLike,
+    ft_t_s: ArrayLike,
+    imu_t_s: ArrayLike,
+    *,
+    ft_rate_hz: float = 200.0,
+    imu_rate_hz: float = 400.0,
+    pitch_stiffness_n_rad: float = PITCH_STIFFNESS_N_RAD,
+) -> NDArray[np.float64]:
+    """The pitch quantities of one foot impact, shape (len(PITCH_NAMES),) (v12; readout inputs).
+
+    A foot held by a leg with a linear pitch compliance ``pitch_stiffness_n_rad`` (K_p) pitches
+    by s_x / K_p under the soil's shear s_x along the motion, so the integrated gyro y is the
+    shear at every IMU sample boundary: s_x(t_j) = K_p * sum (w_y - bias) dt, the bias being the
+    mean gyro y over the F/T tare window (no rotation before contact). Unlike the 200 Hz F/T
+    block means, the integral is exact at each 2.5 ms boundary (plus the gyro's random walk).
+    With the sole quasi-static (x = x_ref + (s_x + f_ext) / k_x, f_ext = -(N + m g) tan(alpha_x),
+    x_ref fixed from state 2 on), the stable slippage is
+
+        k_x D2 = s_x(t2) - s_x(t3) + (N(t3) - N(t2)) tan(alpha_x),
+
+    with t3 the zero of the world-vertical soil force. Downhill and on the level the contact is
+    lost first (s_x(t3) = N(t3) = 0); uphill, where cohesion still holds s_x < 0 as the normal
+    force N falls, the world-vertical force sin(a) s_x + cos(a) N reaches zero while N > 0.
+    Here: alpha_x from the stance means (s_x = cos(a) F_x + sin(a) F_z of the tared F/T, the root
+    nearest to 0); N from the tared forces, Q = cos(a) F_z - sin(a) F_x; t2 the parabola vertex
+    of the F/T peak (:func:`force_peak_index`); the release jump of the integrated shear (its
+    largest step near the F_z zero crossing); s_x against N on the ``PITCH_LINE_BOUNDARIES``
+    boundaries before it (N from a line through the last ``PITCH_FIT_SAMPLES`` F/T samples before
+    the release block): s_x = hold + beta N, so the crossing is at N3 = -sin(a) hold /
+    (sin(a) beta + cos(a)) and s_x(t3) = hold + beta N3 (the hold bounded by 0 and the last shear
+    before the jump, N3 by the fitted boundaries' N: a fast, gradual unloading can mislead the
+    line). Returns ``PITCH_NAMES`` (SI). The
+    estimate (first entry) takes the crossing case when it exists and leads the release by more
+    than ``PITCH_LEAD_SURE_S``; below that the simulator's state-3 truth (located in its 1.6 kHz
+    step trace) sees the crossing or not by the step phase, so the midpoint of both cases is
+    taken where they differ by less than ``PITCH_HEDGE_GAP_N`` (then both are within 1 mm), else
+    the likelier one (lead above ``PITCH_LEAD_SPLIT_S``) (docs/contact.md "Release pitch").
+
+    Sample stamps (s, increasing) are the start of each sample's averaging period (the default
+    k / rate).
+    ``full`` (n, >= 3): the tared F/T channels (F_x, F_y, F_z first) at ``ft_t_s`` (n,);
+    [``start``, ``end``) the contact segment; ``imu`` (m, 6) the raw IMU at ``imu_t_s`` (m,).
+    Raises :class:`SegmentError` when the record does not hold what is needed (no return of
+    F_z to zero after the peak, too few samples before contact or the release, non-finite
+    samples, no force in the stance).
+    """
+    x = np.asarray(full, dtype=float)
+    im = np.asarray(imu, dtype=float)
+    tf0 = np.asarray(ft_t_s, dtype=float)
+    ti0 = np.asarray(imu_t_s, dtype=float)
+    if x.ndim != 2 or x.shape[1] < 3 or tf0.shape != (x.shape[0],):
+        raise ValueError(f"full (n, >= 3) and ft_t_s (n,) needed, got {x.shape}, {tf0.shape}")
+    if im.ndim != 2 or im.shape[1] != 6 or ti0.shape != (im.shape[0],):
+        raise ValueError(f"imu (m, 6) and imu_t_s (m,) needed, got {im.shape}, {ti0.shape}")
+    if not (ft_rate_hz > 0.0 and imu_rate_hz > 0.0 and pitch_stiffness_n_rad > 0.0):
+        raise ValueError("ft_rate_hz, imu_rate_hz and pitch_stiffness_n_rad must be > 0")
+    n = x.shape[0]
+    if not 0 <= start < end <= n or end - start < 3:
+        raise ValueError(f"segment [{start}, {end}) does not fit a record of {n} samples")
+    if not (np.isfinite(x[:, :3]).all() and np.isfinite(im[:, 1]).all() and np.isfinite(ti0).all()):
+        raise SegmentError("NaN or inf in the samples")
+    if np.any(np.diff(tf0) <= 0) or np.any(np.diff(ti0) <= 0):
+        raise SegmentError("F/T and IMU time stamps must increase")
+    return _release_pitch(x, start, end, im, tf0, ti0, ft_rate_hz, imu_rate_hz, pitch_stiffness_n_rad)
+
+
+def _release_pitch(
+    x: NDArray[np.float64],
+    start: int,
+    end: int,
+    im: NDArray[np.float64],
+    tf0: NDArray[np.float64],
+    ti0: NDArray[np.float64],
+    ft_rate_hz: float,
+    imu_rate_hz: float,
+    pitch_stiffness_n_rad: float,
+    peak: int | None = None,
+) -> NDArray[np.float64]:
+    """:func:`release_pitch` on checked, finite arrays (``peak``: the detected state 2, if known)."""
+    n = x.shape[0]
+    lo, hi = tare_window(start)
+    fz, fx = x[:, 2], x[:, 0]
+    p = start + min(max(force_peak_index(fz[start:end]), 1), end - start - 2) if peak is None else int(peak)
+    below = fz[p + 1 :] <= 0.0
+    k0 = int(below.argmax()) if below.size else 0
+    if not below.size or not below[k0]:
+        raise SegmentError("no release: the tared F_z does not return to zero after the force peak")
+    k = p + 1 + k0
+    # the integrated gyro y: shear at the IMU sample boundaries (end of each sample); the IMU
+    # stamps increase (searched, not scanned)
+    dt_i = 1.0 / imu_rate_hz
+    j0 = int(np.searchsorted(ti0, tf0[lo]))
+    j1 = int(np.searchsorted(ti0, tf0[hi] - dt_i, side="right"))  # samples j0 .. j1 - 1 lie in the tare window
+    if j1 - j0 < 2:
+        raise SegmentError("too few IMU samples in the tare window for the gyro bias")
+    # integrated only as far as needed: 10 samples past the F/T sample after the F_z zero
+    j_end = min(im.shape[0], int(np.searchsorted(ti0, tf0[min(k + 1, n - 1)])) + 10)
+    g = im[j0:j_end, 1].astype(np.float64)
+    sx = np.zeros(j_end + 1)
+    sx[j0 + 1 :] = np.cumsum(g - float(g[: j1 - j0].mean())) * (dt_i * pitch_stiffness_n_rad)
+    tb = np.concatenate([ti0[:1], ti0[:j_end] + dt_i])
+    tf = tf0 + 0.5 / ft_rate_hz  # an F/T block mean of a linear signal is its value at mid-period
+    # the grade along the motion from the stance means (p .. 3 samples before the F_z zero)
+    st = slice(p, max(p + 5, k - 3))
+    n_st = st.stop - st.start
+    fxm, fzm = float(fx[st].sum()) / n_st, float(fz[st].sum()) / n_st
+    sx_st = sx[int(np.searchsorted(tb, tf[st.start])) : int(np.searchsorted(tb, tf[st.stop - 1])) + 1]
+    sxm = float(sx_st.sum()) / sx_st.size
+    rr = math.hypot(fxm, fzm)
+    if not rr > 1e-6:
+        raise SegmentError("no force in the stance (the grade cannot be found)")
+    th, ac = math.atan2(fzm, fxm), math.acos(max(-1.0, min(1.0, sxm / rr)))
+    roots = [(r + math.pi) % (2.0 * math.pi) - math.pi for r in (th - ac, th + ac)]
+    a = min(roots, key=abs)
+    sn, cn, ta = math.sin(a), math.cos(a), math.tan(a)
+    # the state-2 time (parabola vertex at the F/T peak), shear and normal force there
+    den = fz[p - 1] - 2.0 * fz[p] + fz[p + 1]
+    vertex = min(max(0.5 * float(fz[p - 1] - fz[p + 1]) / float(den), -0.5), 0.5) if den < 0 else 0.0
+    t2 = float(tf[p] + vertex / ft_rate_hz)
+    sx2 = float(np.interp(t2, tb, sx))
+    near = slice(p - 1, p + 2)
+    n2 = float(np.interp(t2, tf[near], cn * fz[near] - sn * fx[near]))
+    # the release: the largest step of the integrated shear near the F_z zero crossing
+    ja = int(np.searchsorted(tb, tf[max(k - 4, p)]))
+    jb = min(int(np.searchsorted(tb, tf[k])) + 6, sx.size - 1)
+    if jb - ja < 2 or ja - PITCH_LINE_BOUNDARIES < j0 + 1:
+        raise SegmentError("too few IMU samples around the release")
+    jr = ja + 1 + int(np.argmax(np.abs(np.diff(sx[ja : jb + 1]))))
+    g_end = int(np.searchsorted(tf0 + 1.0 / ft_rate_hz, tb[jr - 1], side="right"))  # periods ending by then
+    good = np.arange(max(p + 1, g_end - PITCH_FIT_SAMPLES), g_end)
+    if good.size < 2:
+        raise SegmentError("too few F/T samples between the force peak and the release")
+    qa, qb = _line(tf[good] - tf[good[-1]], cn * fz[good] - sn * fx[good])
+    jj = np.arange(jr - PITCH_LINE_BOUNDARIES, jr)
+    qj = qa * (tb[jj] - tf[good[-1]]) + qb
+    beta, hold = _line(qj, sx[jj])
+    # physically |s_x| only falls with N as the sole unloads: what is held at N = 0 lies between
+    # 0 and the last shear before the release (a fast, gradual unloading can mislead the line)
+    s_b = float(sx[jr - 1])
+    hold = min(max(hold, min(0.0, s_b)), max(0.0, s_b))
+    den3 = sn * beta + cn
+    q3 = -sn * hold / den3 if abs(den3) > 1e-9 else 0.0
+    q3 = min(q3, float(qj.max()))  # the crossing is not before the fitted boundaries
+    f_rel = sx2 - n2 * ta
+    sx3 = hold + beta * max(q3, 0.0)
+    f_cross = sx2 - sx3 + (-ta * sx3 - n2) * ta
+    crossing = q3 > 0.0 and abs(a) > PITCH_MIN_GRADE_RAD
+    lead = q3 / max(-qa, 1e-3) if crossing else 0.0
+    if not crossing:
+        est = f_rel
+    elif lead > PITCH_LEAD_SURE_S:
+        est = f_cross
+    elif abs(f_cross - f_rel) < PITCH_HEDGE_GAP_N:
+        est = 0.5 * (f_cross + f_rel)
+    else:
+        est = f_cross if lead > PITCH_LEAD_SPLIT_S else f_rel
+    vals = [est, f_rel, f_cross, lead, sx2, n2 * ta, hold, a, float(crossing)]
+    if not all(math.isfinite(v) for v in vals):  # pragma: no cover - every step above is finite for finite input
+        raise SegmentError("the pitch quantities are not finite")
+    return np.array(vals)
 
 
 def segment_impact_release(
@@ -379,11 +586,27 @@ def segment_impact_release(
     ft_rate_hz: float = 200.0,
     imu_rate_hz: float = 400.0,
     pre_samples: int = STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES,
+    pitch: bool = True,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float32], Segment]:
-    """:func:`segment_impact_pre`, plus the release block (:func:`release_window`)."""
+    """:func:`segment_impact_pre`, plus the release block (:func:`release_window`); with
+    ``pitch`` (the default, v12) its row ``PITCH_ROW`` holds :func:`release_pitch`'s quantities
+    (the first ``len(PITCH_NAMES)`` columns; zero in v11's layout, ``pitch=False``)."""
     full, seg = _segment_all(ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz, pre_samples)
     sig, pre = _cut(full, seg, pre_samples)
-    return sig, pre, release_window(full, seg.start, seg.end), seg
+    rel, peak = _release_window(full, seg.start, seg.end)
+    if pitch:
+        i = np.asarray(imu)  # the gyro column is converted where it is used
+        ft_t = np.arange(full.shape[0]) / ft_rate_hz if ft_t_s is None else np.asarray(ft_t_s, dtype=float)
+        imu_t = np.arange(i.shape[0]) / imu_rate_hz if imu_t_s is None else np.asarray(imu_t_s, dtype=float)
+        if ft_t_s is not None and np.any(np.diff(ft_t) <= 0):
+            raise SegmentError("F/T time stamps must increase")
+        # _segment_all checked every sample finite and the IMU stamps increasing
+        vals = _release_pitch(
+            full, seg.start, seg.end, i, ft_t, imu_t, ft_rate_hz, imu_rate_hz, PITCH_STIFFNESS_N_RAD,
+            peak=min(peak, seg.end - 2),  # release_window's state 2, clamped as release_pitch does
+        )
+        rel[PITCH_ROW, : len(PITCH_NAMES)] = vals.astype(np.float32)
+    return sig, pre, rel, seg
 
 
 def segment_impact(
@@ -560,14 +783,16 @@ def impact_features(
     stats: bool = False,
     n_stats_cols: int = STATS_COLS,
     release: bool = False,
+    pitch: bool = True,
 ) -> tuple[NDArray[np.float32], Segment]:
     """Segmentation + features for one raw impact: the (12, N) matrix (``stats``: (12, N +
     n_stats_cols), see :func:`contact_features`; ``release``: then the release block, 12 x
-    RELEASE_COLS, :func:`release_window`) and the segment."""
+    RELEASE_COLS, :func:`release_window`, with ``pitch`` its pitch row, :func:`release_pitch`)
+    and the segment."""
     if release and not (stats and n_stats_cols == STATS_COLS):
         raise ValueError("the release block comes after the full statistics (stats=True, n_stats_cols=STATS_COLS)")
     sig, pre, rel, seg = segment_impact_release(
-        ft, imu, ft_t_s, imu_t_s, ft_rate_hz=ft_rate_hz, imu_rate_hz=imu_rate_hz
+        ft, imu, ft_t_s, imu_t_s, ft_rate_hz=ft_rate_hz, imu_rate_hz=imu_rate_hz, pitch=bool(release and pitch)
     )
     x = contact_features(
         sig,

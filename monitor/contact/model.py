@@ -107,7 +107,9 @@ class TwoBranchCNN(nn.Module):
     ``readout_modes`` (default 0: none; needs the statistics) adds the mode-gated linear
     readout for that many motion modes (its buffers are zero, i.e. the CNN alone, until
     :meth:`~monitor.contact.readout.ModeReadout.set_fit`); ``readout_release`` gives it the
-    release branch of the feet's D2 (:class:`~monitor.contact.readout.ModeReadout`).
+    release branch of the feet's D2 (:class:`~monitor.contact.readout.ModeReadout`);
+    ``n_release_cols`` appends the release block (12, n_release_cols) to the readout's input;
+    ``release_pitch`` (v12) says that block's pitch row is filled (its readout was fitted with it).
     """
 
     release_mean: torch.Tensor
@@ -123,10 +125,13 @@ class TwoBranchCNN(nn.Module):
         readout_modes: int = 0,
         readout_release: bool = False,
         n_release_cols: int = 0,
+        release_pitch: bool = False,
     ) -> None:
         super().__init__()
         if n_release_cols < 0 or (n_release_cols and not n_stats_cols):
             raise ValueError(f"n_release_cols must be >= 0 and needs n_stats_cols > 0, got {n_release_cols}")
+        if release_pitch and not n_release_cols:
+            raise ValueError("release_pitch needs the release block (n_release_cols > 0)")
         if not 0.0 <= branch_dropout < 1.0:
             raise ValueError(f"branch_dropout must be in [0, 1), got {branch_dropout}")
         if n_stats_cols < 0:
@@ -148,6 +153,9 @@ class TwoBranchCNN(nn.Module):
         self.head = nn.Linear(2 * hidden + self.stats_hidden, 3)
         self.readout_modes = int(readout_modes)
         self.n_release_cols = int(n_release_cols)
+        # v12: the release block's pitch row (features.release_pitch) is filled; no tensors of its
+        # own (the readout's weights use it), recorded in the checkpoint's metadata
+        self.release_pitch = bool(release_pitch)
         self.readout: ModeReadout | None = (
             ModeReadout(12 * (self.n_stats_cols + self.n_release_cols), self.readout_modes, release=readout_release)
             if self.readout_modes

@@ -53,7 +53,8 @@ def slip_ratio(v_m_s: ArrayLike, omega_rad_s: ArrayLike, radius_m: float) -> NDA
     w = np.asarray(omega_rad_s, dtype=float)
     if np.any(w == 0):
         raise ValueError("omega_rad_s must be non-zero for a slip ratio")
-    return 1.0 - np.asarray(v_m_s, dtype=float) / (radius_m * w)
+    s: NDArray[np.float64] = 1.0 - np.asarray(v_m_s, dtype=float) / (radius_m * w)
+    return s
 
 
 def slip_ratio_from_slippage(d2_slippage_m: ArrayLike, d2_m: ArrayLike) -> NDArray[np.float64]:

@@ -36,6 +36,15 @@ supporting force's zero crossing, which tell how much force the cohesion still h
 ``fit_readout(..., n_d2_only=...)`` lets those columns into the D2 regressions and the release
 gate only (zero weights in the LDA and the H, D1 regressions), so the module's formula is
 unchanged.
+
+**Physical D2 prior (v12).** The release block's pitch row
+(:func:`~monitor.contact.features.release_pitch`: the soil shear read from the integrated gyro
+through the leg's pitch compliance, exact at every 2.5 ms IMU boundary) gives k_x D2 in closed
+form. ``fit_readout(..., d2_prior=(col, slope, intercept))`` makes the D2 regression of each mode
+in ``release_modes`` a correction to that estimate, prior = slope z[:, col] + intercept (target
+units): the ridge (penalty ``prior_lambda``, ``D2_PRIOR_LAMBDA`` by default) is fitted on
+y_D2 - prior and the prior is added back into its weights (so the module's formula is the same
+linear one), and those modes get no release branch (the prior already tells the release case).
 """
 
 from __future__ import annotations
@@ -62,6 +71,8 @@ __all__ = [
     "RELEASE_THRESHOLD_MM",
     "RELEASE_GATE_LAMBDA",
     "RELEASE_MIN_ROWS",
+    "D2_PRIOR_LAMBDA",
+    "D2_PRIOR_LAMBDAS",
 ]
 
 READOUT_LAMBDA = 0.1  # ridge penalty on per-mode standardised inputs (chosen on validation folds)
@@ -70,6 +81,8 @@ ALPHA_CHOICES: tuple[float, ...] = (0.0, 0.5, 1.0)  # the readout's blend weight
 RELEASE_THRESHOLD_MM = 0.5  # release label: D2 - F_x(peak) / k_x above this (half the 1 mm tolerance)
 RELEASE_GATE_LAMBDA = 1.0  # ridge penalty of the release gate's logistic regression (standardised inputs)
 RELEASE_MIN_ROWS = 10  # a mode gets the release branch only with this many training rows in each branch
+D2_PRIOR_LAMBDA = 1000.0  # default ridge penalty of the correction to the physical D2 prior
+D2_PRIOR_LAMBDAS: tuple[float, ...] = (0.1, 1.0, 10.0, 100.0, 1000.0)  # the penalties tried on the validation folds
 _GATE_OFF = -50.0  # the gate's bias where a mode has no release branch (branch 0 always)
 
 
@@ -174,6 +187,8 @@ def fit_readout(
     release_modes: Sequence[str] = (),
     release_lambda: float = RELEASE_GATE_LAMBDA,
     n_d2_only: int = 0,
+    d2_prior: tuple[int, float, float] | None = None,
+    prior_lambda: float = D2_PRIOR_LAMBDA,
 ) -> ReadoutFit:
     """Fit the LDA mode gate and one ridge regression per mode, in closed form (and, with
     ``release``, the release branch of the modes in ``release_modes``).
@@ -204,6 +219,11 @@ def fit_readout(
         regressions and the release gate: the LDA and the H and D1 regressions get zero
         weights on them (chosen on the validation folds: they carry the release, and only
         noise for the other parameters).
+    d2_prior : (col, slope, intercept), optional
+        A physical D2 estimate among the inputs, ``slope * z[:, col] + intercept`` in the units
+        of ``y`` (v12: the release block's pitch estimate; ``col`` one of the ``n_d2_only``
+        columns). The D2 regressions of the ``release_modes`` then fit the residual to it with
+        penalty ``prior_lambda`` (a small correction) and carry no release branch.
     """
     zz = np.asarray(z, dtype=np.float64)
     yy = np.asarray(y, dtype=np.float64)
@@ -221,6 +241,12 @@ def fit_readout(
     if not 0 <= n_d2_only < d:
         raise ValueError(f"n_d2_only must be in [0, {d}), got {n_d2_only}")
     d0 = d - n_d2_only  # the columns of the LDA and of the H, D1 regressions
+    if d2_prior is not None:
+        p_col, p_slope, p_icpt = int(d2_prior[0]), float(d2_prior[1]), float(d2_prior[2])
+        if not (d0 <= p_col < d) or not (np.isfinite(p_slope) and np.isfinite(p_icpt)):
+            raise ValueError(f"d2_prior: column must be a D2-only column [{d0}, {d}) and finite, got {d2_prior}")
+        if not prior_lambda > 0.0:
+            raise ValueError(f"prior_lambda must be > 0, got {prior_lambda}")
     cents = np.zeros((len(names), d))
     resid = np.zeros_like(zz)
     ridge_w = np.zeros((len(names), d, 3))
@@ -249,9 +275,16 @@ def fit_readout(
             w[:d0, :2] = np.linalg.solve(u0.T @ u0 + lam * np.eye(d0), u0.T @ (ym[:, :2] - ym[:, :2].mean(axis=0)))
         ridge_w[k] = w / sd[:, None]
         ridge_b[k] = ym.mean(axis=0) - cents[k] @ ridge_w[k]
+        if d2_prior is not None and name in release_modes:
+            # the D2 regression corrects the physical prior: ridge on the residual, prior added back
+            res = ym[:, 2] - (p_slope * zm[:, p_col] + p_icpt)
+            wr = np.linalg.solve(u.T @ u + prior_lambda * np.eye(d), u.T @ (res - res.mean()))
+            ridge_w[k][:, 2] = wr / sd
+            ridge_w[k][p_col, 2] += p_slope
+            ridge_b[k, 2] = float(res.mean() - cents[k] @ (wr / sd)) + p_icpt
         rel_w[k] = ridge_w[k][:, 2][None, :]
         rel_b[k] = ridge_b[k, 2]
-        if rel_arr is None or name not in release_modes:
+        if rel_arr is None or name not in release_modes or d2_prior is not None:
             continue
         cm = rel_arr[rows]
         if min(int(cm.sum()), int((~cm).sum())) < RELEASE_MIN_ROWS:

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from monitor.contact.features import (
     DEFAULT_MAX_SEGMENT,
+    PITCH_ROW,
     RELEASE_COLS,
     STATS_COLS,
     SegmentError,
@@ -38,6 +39,8 @@ from monitor.contact.features import (
 from monitor.contact.model import Ref27Net, TwoBranchCNN
 from monitor.contact.readout import (
     ALPHA_CHOICES,
+    D2_PRIOR_LAMBDA,
+    D2_PRIOR_LAMBDAS,
     LDA_SHRINKAGE,
     READOUT_LAMBDA,
     RELEASE_THRESHOLD_MM,
@@ -80,10 +83,13 @@ def build_features(
     stats: bool = False,
     n_stats_cols: int = STATS_COLS,
     release: bool = False,
+    pitch: bool = True,
 ) -> FeatureSet:
     """Segment + DWT (+ ``n_stats_cols`` columns of segment statistics if ``stats``: with or
     without the strapdown block, see :func:`~monitor.contact.features.contact_features`; with
-    ``release``, then the release block) every impact of an :class:`~monitor.sim.impacts.ImpactDataset`."""
+    ``release``, then the release block, its pitch row filled with ``pitch`` (v12, the default;
+    :func:`~monitor.contact.features.release_pitch`)) every impact of an
+    :class:`~monitor.sim.impacts.ImpactDataset`."""
     n_feat = feature_length(max_segment) + (n_stats_cols if stats else 0) + (RELEASE_COLS if release else 0)
     rows, idx, segs = [], [], []
     failed: dict[int, str] = {}
@@ -103,6 +109,7 @@ def build_features(
                 stats=stats,
                 n_stats_cols=n_stats_cols,
                 release=release,
+                pitch=pitch,
             )
         except SegmentError as e:
             failed[i] = str(e)
@@ -402,6 +409,8 @@ def plan_cnn(
     release_stiffness_n_m: float | None = None,
     release_modes: Sequence[str] = (),
     n_release_cols: int = 0,
+    release_pitch: bool | None = None,
+    prior_lambda: float | None = None,
 ) -> CnnPlan:
     """The k-fold jobs training the two-branch CNN on ``x`` (n, 12, N) -> ``y_m`` (n, 3) [m].
 
@@ -448,6 +457,15 @@ def plan_cnn(
     their weights are those without the block), the readout takes them, standardised on all
     rows, in its D2 regressions and release gate only (``n_d2_only`` of
     :func:`~monitor.contact.readout.fit_readout`).
+
+    ``release_pitch`` (v12; default: whenever the release block's pitch row is filled, i.e.
+    with :func:`build_features`' ``pitch``): the readout's D2 regressions of the
+    ``release_modes`` correct the physical estimate of that row
+    (:func:`~monitor.contact.features.release_pitch`: k_x D2 [N], divided by
+    ``release_stiffness_n_m``), with penalty ``prior_lambda`` (None, the default: the one of
+    :data:`~monitor.contact.readout.D2_PRIOR_LAMBDAS` with the best mean validation fraction of
+    those modes' D2 within 1 mm over the folds, ties to the lower mean error), instead of the
+    release branch (``d2_prior`` of :func:`~monitor.contact.readout.fit_readout`).
     """
     if loss not in ("std", "mm"):
         raise ValueError(f"loss must be 'std' or 'mm', got {loss!r}")
@@ -480,6 +498,21 @@ def plan_cnn(
     if readout and release_stiffness_n_m is not None:
         rel = release_labels(y_m[:, 2] * 1e3, x[:, 0, n_det + 4].astype(np.float64), float(release_stiffness_n_m))
     rel_modes = tuple(str(m) for m in release_modes)
+    pitch_filled = bool(n_release_cols) and bool(np.any(x[:, PITCH_ROW, n_det + n_stats_cols :]))
+    use_pitch = pitch_filled if release_pitch is None else bool(release_pitch)
+    if use_pitch and not (pitch_filled and rel is not None and rel_modes):
+        raise ValueError(
+            "release_pitch needs the release block's pitch row (build_features(pitch=True)), the readout, "
+            "release_stiffness_n_m and release_modes"
+        )
+    d2_prior = None
+    if use_pitch and release_stiffness_n_m is not None:
+        # z column of the pitch row's first entry (k_x D2 [N]) and its map to D2 [mm]
+        col = 12 * n_stats_cols + PITCH_ROW * n_release_cols
+        rs_c = float(r_std[PITCH_ROW * n_release_cols].clamp_min(1e-6))
+        rm_c = float(r_mean[PITCH_ROW * n_release_cols])
+        k_mm = float(scale[PITCH_ROW]) * 1000.0 / float(release_stiffness_n_m)
+        d2_prior = (col, rs_c * k_mm, rm_c * k_mm)
     common = {
         "n_features": int(n_det),
         "n_stats_cols": int(n_stats_cols),
@@ -488,6 +521,9 @@ def plan_cnn(
         "stats_mean": s_mean,
         "stats_std": s_std,
         "n_release_cols": int(n_release_cols),
+        "release_pitch": use_pitch,
+        "d2_prior": d2_prior,
+        "prior_lambda": None if prior_lambda is None else float(prior_lambda),
         "release_mean": r_mean,
         "release_std": r_std,
         "hidden": hidden,
@@ -552,9 +588,16 @@ def plan_cnn(
         res.fold_best_net = res.net
         alpha = None
         if readout and mode_arr is not None:
+            prior_record = None
+            if common.get("d2_prior") is not None and common.get("prior_lambda") is None:
+                common["prior_lambda"], prior_record = _choose_prior_lambda(
+                    splits, xt, y_mm, mode_arr, common, readout_lambda, rel_modes
+                )
             alpha, res.readout = _choose_readout(
                 splits, outs, xt, y_mm, mode_arr, common, readout_lambda, rel, rel_modes
             )
+            if prior_record is not None and "d2_prior" in res.readout:
+                res.readout["d2_prior"]["lambda_choice"] = prior_record
             tr_best = splits[res.best_fold][0]
             res.fold_best_net = res.net = _with_readout(
                 res.net,
@@ -623,6 +666,58 @@ def _readout_predict(fit: Any, z: NDArray[np.float64], y_cnn: NDArray[np.float64
     return out
 
 
+def _choose_prior_lambda(
+    splits: list[tuple[NDArray[np.int64], NDArray[np.int64]]],
+    xt: torch.Tensor,
+    y_mm: torch.Tensor,
+    mode_arr: NDArray[Any],
+    common: dict[str, Any],
+    lam: float,
+    prior_modes: Sequence[str],
+) -> tuple[float, dict[str, Any]]:
+    """The penalty of the D2 prior's correction (one of ``D2_PRIOR_LAMBDAS``): the best mean
+    validation fraction within 1 mm of the ``prior_modes``' D2 over the folds (the readout alone,
+    alpha = 1), ties to the lower mean error; and the record of every choice."""
+    names = tuple(sorted(set(mode_arr.tolist())))
+    z_all = _stats_z(xt, common)
+    y_all = y_mm.double().numpy()
+    within = np.zeros((len(D2_PRIOR_LAMBDAS), len(splits), len(prior_modes)))
+    mae = np.zeros_like(within)
+    for il, lp in enumerate(D2_PRIOR_LAMBDAS):
+        for k, (tr, va) in enumerate(splits):
+            fit = fit_readout(
+                z_all[tr],
+                y_all[tr],
+                mode_arr[tr],
+                lam=lam,
+                shrinkage=LDA_SHRINKAGE,
+                mode_names=names,
+                release_modes=prior_modes,
+                n_d2_only=12 * int(common.get("n_release_cols", 0)),
+                d2_prior=common["d2_prior"],
+                prior_lambda=lp,
+            )
+            err = np.abs(_readout_predict(fit, z_all[va], y_all[va], np.ones((len(names), 3))) - y_all[va])[:, 2]
+            for im, m in enumerate(prior_modes):
+                rows = mode_arr[va] == m
+                within[il, k, im] = np.mean(err[rows] <= 1.0) if rows.any() else np.nan
+                mae[il, k, im] = err[rows].mean() if rows.any() else np.nan
+    def mean(a: NDArray[np.float64], axis: Any) -> NDArray[np.float64]:  # NaN (a mode without rows) ignored
+        ok = np.isfinite(a)
+        out: NDArray[np.float64] = np.where(ok, a, 0.0).sum(axis=axis) / np.maximum(ok.sum(axis=axis), 1)
+        return out
+
+    w_mean, e_mean = mean(within, (1, 2)), mean(mae, (1, 2))
+    best = max(range(len(D2_PRIOR_LAMBDAS)), key=lambda i: (round(float(w_mean[i]), 9), -float(e_mean[i])))
+    record = {
+        "lambdas": list(D2_PRIOR_LAMBDAS),
+        "val_d2_within_1mm": {m: mean(within[:, :, im], 1).tolist() for im, m in enumerate(prior_modes)},
+        "val_d2_mae_mm": {m: mean(mae[:, :, im], 1).tolist() for im, m in enumerate(prior_modes)},
+        "chosen": float(D2_PRIOR_LAMBDAS[best]),
+    }
+    return float(D2_PRIOR_LAMBDAS[best]), record
+
+
 def _choose_readout(
     splits: list[tuple[NDArray[np.int64], NDArray[np.int64]]],
     outs: list[Any],
@@ -654,12 +749,14 @@ def _choose_readout(
             release=None if release is None else release[tr],
             release_modes=release_modes,
             n_d2_only=12 * int(common.get("n_release_cols", 0)),
+            d2_prior=common.get("d2_prior"),
+            prior_lambda=float(common.get("prior_lambda") or D2_PRIOR_LAMBDA),
         )
         if release is not None and fit.gate_w is not None and fit.gate_b is not None:
             g = z_all[va] @ fit.gate_w.T + fit.gate_b
             for im, m in enumerate(names):
                 rows = mode_arr[va] == m
-                if rows.any() and m in release_modes:
+                if rows.any() and m in release_modes and common.get("d2_prior") is None:
                     rel_acc[m].append(float(np.mean((g[rows, im] > 0.0) == release[va][rows])))
         y_cnn = y_all[va] + np.asarray(out[4], dtype=np.float64)  # the fold's signed residuals
         logits = z_all[va] @ fit.lda_w.T + fit.lda_b
@@ -695,6 +792,13 @@ def _choose_readout(
             "train_rows_by_mode": {m: int(np.sum(release[mode_arr == m])) for m in names if m in release_modes},
             "val_gate_accuracy_by_mode": {m: v for m, v in rel_acc.items() if v},
         }
+    if common.get("d2_prior") is not None:
+        record["d2_prior"] = {
+            "modes": [m for m in names if m in release_modes],
+            "source": "features.release_pitch (release block row PITCH_ROW, column 0: k_x D2 [N])",
+            "column": int(common["d2_prior"][0]),
+            "lambda": float(common.get("prior_lambda") or D2_PRIOR_LAMBDA),
+        }
     return alpha, record
 
 
@@ -721,6 +825,8 @@ def _with_readout(
         release=release,
         release_modes=release_modes,
         n_d2_only=12 * int(common.get("n_release_cols", 0)),
+        d2_prior=common.get("d2_prior"),
+        prior_lambda=float(common.get("prior_lambda") or D2_PRIOR_LAMBDA),
     )
     out = _make_cnn(common, readout_modes=len(names), readout_release=release is not None)
     out.load_state_dict(net.state_dict(), strict=False)
@@ -792,6 +898,7 @@ def _make_cnn(job: dict[str, Any], readout_modes: int = 0, readout_release: bool
         readout_modes=readout_modes,
         readout_release=readout_release,
         n_release_cols=int(job.get("n_release_cols", 0)),
+        release_pitch=bool(job.get("release_pitch", False)),
     )
     if net.n_stats_cols:
         net.set_stats_normalisation(job["stats_mean"], job["stats_std"])

@@ -444,7 +444,8 @@ def simulate(sc: Scenario, picard_iterations: int = 30) -> SimRun:
 
     def advance(p0: float, kk: FloatArray, pitch_c: FloatArray, sl: slice) -> FloatArray:
         vb = 0.5 * (kk[:, 0] * g_side[sl, 0] + kk[:, 1] * g_side[sl, 1])
-        return p0 + np.concatenate([[0.0], np.cumsum((vb * np.cos(pitch_c))[:-1] * dt)])
+        pos: FloatArray = p0 + np.concatenate([[0.0], np.cumsum((vb * np.cos(pitch_c))[:-1] * dt)])
+        return pos
 
     # Picard iteration on windows of the run: the trajectory p(t) sets pitch, loads and the soil
     # under each wheel, which set the speed factors k(t), which integrate to p(t). Windows keep it
