@@ -93,7 +93,38 @@ def test_train_evaluate_oracle_cli_end_to_end(tmp_path, capsys) -> None:
     assert main(["contact", "evaluate", str(out), str(tmp_path), "--json", "--threads", "1"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["datasets"]["nm"]["split"] == "test (20 %)"
+    assert rep["datasets"]["nm"]["data_match_training"] == "content"
     assert rep["datasets"]["nm"]["scores"]["all"]["n"] == len(info["nets"]["normal"]["test_index"])
+    # the same impacts re-simulated with other last bits (another CPU's maths library): the
+    # arrays' digest differs, the specs' does not, so the training's test rows are still scored
+    resim = tmp_path / "resim"
+    resim.mkdir()
+    with np.load(tmp_path / "nm.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["ft"] = np.nextafter(arrays["ft"], np.inf)
+    np.savez(resim / "nm.npz", **arrays)
+    assert main(["contact", "evaluate", str(out), str(resim), "--json", "--threads", "1"]) == 0
+    rep = json.loads(capsys.readouterr().out)["datasets"]["nm"]
+    assert rep["split"] == "test (20 %)" and rep["data_match_training"] == "specs"
+    assert rep["scores"]["all"]["n"] == len(info["nets"]["normal"]["test_index"])
+    # other impacts (the specs changed): every impact is scored and the report says so
+    arrays["meta_load_n"] = arrays["meta_load_n"] + 1.0
+    np.savez(resim / "nm.npz", **arrays)
+    assert main(["contact", "evaluate", str(out), str(resim), "--json", "--threads", "1"]) == 0
+    rep = json.loads(capsys.readouterr().out)["datasets"]["nm"]
+    assert rep["split"] == "all" and rep["data_match_training"] == "none"
+    assert rep["scores"]["all"]["n"] == 10
+    # forced: the training's test rows whatever the digests say (an old checkpoint without the
+    # specs digest), refused when the impact counts differ
+    assert main(["contact", "evaluate", str(out), str(resim), "--json", "--threads", "1", "--split", "test"]) == 0
+    rep = json.loads(capsys.readouterr().out)["datasets"]["nm"]
+    assert rep["split"].startswith("test (20 %, forced")
+    assert rep["scores"]["all"]["n"] == len(info["nets"]["normal"]["test_index"])
+    assert main(["contact", "evaluate", str(out), str(tmp_path), "--json", "--threads", "1", "--split", "all"]) == 0
+    assert json.loads(capsys.readouterr().out)["datasets"]["nm"]["scores"]["all"]["n"] == 10
+    save_dataset(resim / "nm.npz", imps[:6])
+    assert main(["contact", "evaluate", str(out), str(resim), "--json", "--threads", "1", "--split", "test"]) == 2
+    assert "6 impacts, the training data of normal 10" in capsys.readouterr().err
     # the records cut as a live stream's segmenter delivers them (0.2 s before contact)
     assert (
         main(["contact", "evaluate", str(out), str(tmp_path), "--json", "--threads", "1", "--pre-contact-s", "0.2"])

@@ -207,14 +207,15 @@ def test_uphill_cohesive_truth_state3_is_the_step_rate_zero_crossing(monkeypatch
     """Desert / garnet sand uphill: the supporting force reaches 0 1-2 ms before contact is lost
     and cohesion then releases the sole by mm; the truth's state 3 is the force's zero crossing
     (located within the 0.625 ms simulation step), not the first 800 Hz sample after it, which
-    made D2 bimodal (0 or ~3.5 mm above the spring's value)."""
+    made D2 bimodal (0 or ~3.5 mm above the spring's value). Where the contact breaks in the very
+    step of the crossing, state 3 is the earlier of the two (tests/test_sim_truth_break.py)."""
     import monitor.sim.impacts as sim
 
     captured: list[tuple] = []
     real = sim.truth_events
 
     def spy(f, x, z, dt, **kw):  # type: ignore[no-untyped-def]
-        captured.append((np.array(f), np.array(x), dt))
+        captured.append((np.array(f), np.array(x), dt, np.array(kw["normal_n"])))
         return real(f, x, z, dt, **kw)
 
     monkeypatch.setattr(sim, "truth_events", spy)
@@ -226,24 +227,30 @@ def test_uphill_cohesive_truth_state3_is_the_step_rate_zero_crossing(monkeypatch
     impacts = simulate_impacts(specs, seed=2)
     assert len(captured) == len(impacts)
     dt_truth_old = 2 * captured[0][2]
-    for imp, (f, x, dt) in zip(impacts, captured, strict=True):
+    held = 0
+    for imp, (f, x, dt, nn) in zip(impacts, captured, strict=True):
         k2 = imp.t_state2_s / dt
         j3 = int(np.ceil(k2)) + int(np.flatnonzero(f[int(np.ceil(k2)) :] <= 0.0)[0])
         # the step in which the force falls to zero, and the linear crossing within it
         assert (j3 - 1) * dt <= imp.t_state3_s <= j3 * dt, imp.spec
         assert f[j3 - 1] > 0.0 >= f[j3]
         crossing = (j3 - 1 + f[j3 - 1] / (f[j3 - 1] - f[j3])) * dt
+        if nn[j3] <= 0.0:  # the contact broke in that step: the earlier of break and crossing
+            assert imp.t_state3_s <= crossing + 1e-12, imp.spec
+            continue
+        held += 1  # the force crossed zero while the sole was held
         assert imp.t_state3_s == pytest.approx(crossing, abs=1e-12)
         # D2 = -d2 for a foot, with the travel interpolated at the same times
         idx = np.arange(f.size)
         d2 = np.interp(imp.t_state3_s / dt, idx, x) - np.interp(k2, idx, x)
         assert imp.travel2_m == pytest.approx(d2, abs=1e-12)
         assert imp.d2_m == pytest.approx(-d2, abs=1e-12)
+    assert held >= 3
     # the old truth (first 800 Hz sample with the force <= 0) lands up to 1.25 ms later
     late = [
         (int(np.flatnonzero((f[::2] <= 0.0) & (np.arange(f[::2].size) * dt_truth_old > imp.t_state2_s))[0]))
         * dt_truth_old
         - imp.t_state3_s
-        for imp, (f, _, _) in zip(impacts, captured, strict=True)
+        for imp, (f, _, _, _) in zip(impacts, captured, strict=True)
     ]
     assert max(late) > captured[0][2]  # at least one impact was more than one step late before

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import logging
 import math
 import os
 import time
@@ -12,6 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from monitor.argtypes import nonneg_float, nonneg_int, positive_float, positive_int
+
+log = logging.getLogger(__name__)
 
 __all__ = ["register", "train_models", "evaluate_models"]
 
@@ -41,6 +44,40 @@ def _content_digest(path: Path) -> str:
             h.update(f"{k}:{a.dtype.str}:{a.shape}".encode())
             h.update(a.tobytes())
     return h.hexdigest()[:16]
+
+
+_SPEC_ARRAYS = ("mode", "terrain", "meta_slope_rad", "meta_heading_rad", "meta_speed_m_s", "meta_load_n")
+
+
+def _specs_digest(path: Path) -> str:
+    """Digest of a dataset's impact specs (motion mode, terrain, slope, heading, speed, load per impact).
+
+    The specs are drawn from the seeded spec generator alone, so the same seed gives the same
+    specs on any machine, while the simulated sensor values can differ in their last bits from
+    one CPU's maths library to another's (the content digest then differs). Equal specs mean
+    equal impacts row for row: the training's test rows are still rows it never trained on.
+    """
+    import numpy as np
+
+    h = hashlib.sha256()
+    with np.load(path, allow_pickle=False) as z:
+        for k in _SPEC_ARRAYS:
+            if k not in z.files:
+                return ""
+            a = np.ascontiguousarray(z[k])
+            h.update(f"{k}:{a.dtype.str}:{a.shape}".encode())
+            h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
+def _data_match(entry: dict[str, Any], path: Path) -> str:
+    """How the dataset at ``path`` relates to a net's training data: 'content', 'specs' or 'none'."""
+    if entry.get("dataset_sha256_16") in (_content_digest(path), _file_digest(path)):
+        return "content"
+    specs = entry.get("dataset_specs_sha256_16")
+    if specs and specs == _specs_digest(path):
+        return "specs"
+    return "none"
 
 
 def _cpu_s() -> float:
@@ -241,6 +278,7 @@ def train_models(
             "net": net_name,
             "dataset": str(path),
             "dataset_sha256_16": _content_digest(path),
+            "dataset_specs_sha256_16": _specs_digest(path),
             "n_features": int(fs.x.shape[2]) - n_stats - n_rel,
             "n_stats_cols": n_stats,
             "stats_hidden": 64,
@@ -280,6 +318,7 @@ def train_models(
         entry: dict[str, Any] = {
             "dataset": str(path),
             "dataset_sha256_16": meta["dataset_sha256_16"],
+            "dataset_specs_sha256_16": meta["dataset_specs_sha256_16"],
             "impacts": len(ds),
             "segmentation_failures": {str(k): v for k, v in fs.failed.items()},
             "test_index": [int(i) for i in fs.index[te]],
@@ -359,8 +398,19 @@ def _predict_dataset(
     return np.array(ok, dtype=np.int64), pred, failed
 
 
-def evaluate_models(model_dir: Path, data: Path, pre_contact_s: float | None = None) -> dict[str, Any]:
+_SPLITS = ("auto", "test", "all")
+
+
+def evaluate_models(
+    model_dir: Path, data: Path, pre_contact_s: float | None = None, split_rule: str = "auto"
+) -> dict[str, Any]:
     """Tables III, IV, V equivalents for the datasets found under ``data``.
+
+    ``split_rule`` for the Nm and Em sets: ``auto`` scores the training's 20 % test split when
+    the data is the training data or the same impacts re-simulated (:func:`_data_match`), else
+    every impact; ``test`` takes the training's test split whatever the digests say (for a
+    checkpoint trained before the specs digest existed, on a dataset known to hold the same
+    impacts; it must have as many impacts as the training data), ``all`` scores every impact.
 
     ``pre_contact_s``: cut each record to start this long before the detected contact (as
     :class:`~monitor.contact.features.StreamingSegmenter` delivers impacts, ~0.25 s) instead of
@@ -370,6 +420,8 @@ def evaluate_models(model_dir: Path, data: Path, pre_contact_s: float | None = N
     import numpy as np
     import torch
 
+    if split_rule not in _SPLITS:
+        raise ValueError(f"split_rule must be one of {_SPLITS}, got {split_rule!r}")
     from monitor.contact.checkpoint import load_checkpoint
     from monitor.contact.evaluation import (
         PAPER_TABLE_III,
@@ -400,10 +452,25 @@ def evaluate_models(model_dir: Path, data: Path, pre_contact_s: float | None = N
         entry = info["nets"].get(net, {})
         split = "all"
         rows = np.arange(len(ds))
-        same_data = entry.get("dataset_sha256_16") in (_content_digest(path), _file_digest(path))
-        if key in ("nm", "em") and same_data and entry.get("limit") is None:
+        match = _data_match(entry, path) if entry else "none"
+        if key in ("nm", "em") and split_rule == "test":
+            if not entry or entry.get("limit") is not None or entry.get("impacts") != len(ds):
+                raise ValueError(
+                    f"--split test: {path} has {len(ds)} impacts, the training data of {net} "
+                    f"{entry.get('impacts', 'none recorded')} (or it was trained on a --limit subset)"
+                )
+            rows = np.array(entry["test_index"], dtype=np.int64)
+            split = "test (20 %)" if match != "none" else "test (20 %, forced: the digests do not match)"
+        elif key in ("nm", "em") and split_rule == "auto" and match != "none" and entry.get("limit") is None:
             rows = np.array(entry["test_index"], dtype=np.int64)
             split = "test (20 %)"
+        elif key in ("nm", "em") and entry and split_rule == "auto":
+            log.warning(
+                "%s: not the data %s was trained on (neither its arrays' nor its impact specs' digest "
+                "matches training.json): scoring every impact, training rows included if they are shared",
+                path,
+                net,
+            )
         ok, pred, failed = _predict_dataset(model_dir, net, ds, rows, pre_contact_s)
         true = ds.targets_m()[ok]
         scores = score(pred, true, ds.mode[ok])
@@ -411,6 +478,9 @@ def evaluate_models(model_dir: Path, data: Path, pre_contact_s: float | None = N
         res: dict[str, Any] = {
             "net": net,
             "split": split,
+            # 'content': the training data itself; 'specs': the same impacts re-simulated (other
+            # sensor bits or another truth); 'none': other data
+            "data_match_training": match if key in ("nm", "em") else "none",
             "impacts": int(rows.size),
             "failed": failed,
             "scores": scores,
@@ -454,8 +524,10 @@ def _fmt(v: float) -> str:
 
 def _print_report(rep: dict[str, Any]) -> None:
     for key, res in rep["datasets"].items():
+        resim = "; the same impacts re-simulated" if res.get("data_match_training") == "specs" else ""
         print(
-            f"== {key} ({res['split']}, net {res['net']}, {res['impacts']} impacts, {len(res['failed'])} not segmented)"
+            f"== {key} ({res['split']}{resim}, net {res['net']}, {res['impacts']} impacts,"
+            f" {len(res['failed'])} not segmented)"
         )
         print(
             f"{'mode':14s} {'n':>4s}  within 1 mm: {'H':>6s} {'D1':>6s} {'D2':>6s}   "
@@ -593,7 +665,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    rep = evaluate_models(Path(args.model), Path(args.data), args.pre_contact_s)
+    rep = evaluate_models(Path(args.model), Path(args.data), args.pre_contact_s, args.split)
     if args.json:
         print(json.dumps(rep, indent=1))
     else:
@@ -772,6 +844,13 @@ def register(sub: Any) -> None:
         type=positive_float,
         default=None,
         help="score each record cut to start this long before contact, as a live stream delivers it (e.g. 0.2)",
+    )
+    e.add_argument(
+        "--split",
+        choices=_SPLITS,
+        default="auto",
+        help="Nm/Em rows scored: auto (the training's test split when the data is the training data or the "
+        "same impacts re-simulated, else all), test (the training's test split, forced), all",
     )
     e.set_defaults(func=_cmd_evaluate)
 

@@ -264,6 +264,37 @@ class TruthEvents:
     z2_m: float
 
 
+def _state3_in_contact(
+    f: NDArray[np.float64], nn: NDArray[np.float64], x: NDArray[np.float64], j2: int
+) -> tuple[float, float]:
+    """A foot's state 3 (fractional step index) and its position on the in-contact trajectory.
+
+    ``f`` supporting force, ``nn`` soil normal force, ``x`` position (shape (n,)); ``j2`` the
+    state-2 step. See `truth_events`.
+    """
+    broke = np.flatnonzero(nn[j2:] <= 0.0)
+    if broke.size == 0:
+        raise ValueError("f_z_n: contact never breaks after state 2")
+    jb = j2 + int(broke[0])  # first released step: x[jb] is the released position
+    crossed = np.flatnonzero(f[j2:jb] <= 0.0)
+    if crossed.size:  # the force crosses zero while the sole is still held: as before
+        jc = j2 + int(crossed[0])
+        if jc == 0:
+            return 0.0, float(x[0])
+        kc = (jc - 1) + f[jc - 1] / (f[jc - 1] - f[jc])
+        return float(kc), float(np.interp(kc, np.arange(f.size, dtype=float), x))
+    last = jb - 1  # the last in-contact step
+    if last < 1:
+        return float(max(last, 0)), float(x[max(last, 0)])
+    k3 = float(jb)  # at most one step past the last in-contact step
+    if f[last - 1] > f[last]:  # (a) the force's linear decline to zero
+        k3 = min(k3, last + f[last] / (f[last - 1] - f[last]))
+    if nn[last - 1] > nn[last]:  # (b) the contact break: the normal force's decline to zero
+        k3 = min(k3, last + nn[last] / (nn[last - 1] - nn[last]))
+    k3 = max(k3, float(last))
+    return k3, float(x[last] + (k3 - last) * (x[last] - x[last - 1]))
+
+
 def truth_events(
     f_z_n: NDArray[np.float64],
     x_m: NDArray[np.float64],
@@ -272,6 +303,7 @@ def truth_events(
     fg: float,
     t3_s: float | None = None,
     peak_halfwidth_s: float = 0.010,
+    normal_n: NDArray[np.float64] | None = None,
 ) -> TruthEvents:
     """Locate the paper's contact states in the simulation-step traces of one impact.
 
@@ -286,11 +318,22 @@ def truth_events(
     * State 2: the first sample, at or after the force first reaches 0.9 of ``min(fg, max)``,
       that is the maximum of the force within +-``peak_halfwidth_s``; refined within the step
       by the vertex of the parabola through it and its neighbours (clipped to +-half a step).
-    * State 3: ``t3_s`` when given (the driving wheel: the end of its period); otherwise the
-      first step after state 2 in which the force falls to <= 0, at the linear zero crossing
-      within it (the paper: "the foot breaks contact ... the supporting force becomes zero").
+    * State 3: ``t3_s`` when given (the driving wheel: the end of its period). Otherwise (the
+      feet; the paper: "the foot breaks contact ... the supporting force becomes zero") the
+      EARLIER of (a) the supporting force's zero crossing and (b) the contact break. The break
+      step ``jb`` is the first step after state 2 in which the soil normal force ``normal_n``
+      (shape (n,) [N]; the sole is in contact while it is > 0; ``None``: taken equal to
+      ``f_z_n``, as on the level) is <= 0: in the simulator the released sole then jumps to its
+      spring's equilibrium in that very step, so ``x_m[jb]`` is not a contact position. (a) is
+      the linear zero crossing within the first step before ``jb`` in which the force falls to
+      <= 0 where there is one; otherwise both (a) and (b) are extrapolated linearly from the
+      last two in-contact steps ``jb - 2``, ``jb - 1`` (the force's and the normal force's
+      decline to zero; never past ``jb``).
 
-    Positions and depths at each state are linearly interpolated at its time. Raises
+    Positions and depths at states 1 and 2 (and the wheel's state 3) are linearly interpolated
+    at their times. The feet's state-3 position ``x3_m`` lies on the in-contact trajectory: it is
+    interpolated between in-contact steps, or extrapolated linearly (at most one step) from the
+    last two of them; never the released position (D2 is the slip while in contact). Raises
     ValueError when there is no contact or (no ``t3_s``) the contact never breaks.
     """
     f = np.asarray(f_z_n, dtype=float)
@@ -299,6 +342,9 @@ def truth_events(
     n = f.size
     if x.shape != (n,) or z.shape != (n,):
         raise ValueError(f"x_m and z_m must have the shape of f_z_n ({n},), got {x.shape}, {z.shape}")
+    nn = f if normal_n is None else np.asarray(normal_n, dtype=float)
+    if nn.shape != (n,):
+        raise ValueError(f"normal_n must have the shape of f_z_n ({n},), got {nn.shape}")
     if not dt_s > 0.0:
         raise ValueError(f"dt_s must be > 0, got {dt_s}")
     pos = np.flatnonzero(f > 0.0)
@@ -334,19 +380,16 @@ def truth_events(
     # state 3
     if t3_s is not None:
         k3 = min(float(t3_s) / dt_s, n - 1.0)
+        x3 = at(x, k3)
     else:
-        after = np.flatnonzero(f[j2:] <= 0.0)
-        if after.size == 0:
-            raise ValueError("f_z_n: contact never breaks after state 2")
-        j3 = j2 + int(after[0])
-        k3 = (j3 - 1) + f[j3 - 1] / (f[j3 - 1] - f[j3])
+        k3, x3 = _state3_in_contact(f, nn, x, j2)
     return TruthEvents(
         t_state1_s=k1 * dt_s,
         t_state2_s=k2 * dt_s,
         t_state3_s=k3 * dt_s,
         x1_m=at(x, k1),
         x2_m=at(x, k2),
-        x3_m=at(x, k3),
+        x3_m=x3,
         z1_m=at(z, k1),
         z2_m=at(z, k2),
     )
@@ -494,6 +537,7 @@ def _simulate_mode(
     tr_f = np.zeros((n_steps, nb), np.float64)
     tr_z = np.zeros((n_steps, nb), np.float64)
     tr_x = np.zeros((n_steps, nb), np.float64)
+    tr_n = np.zeros((n_steps, nb), np.float64)  # soil normal force (the sole is in contact while > 0)
     gw = np.array([0.0, 0.0, -g])
     hft = leg.ft_height_m
 
@@ -664,6 +708,7 @@ def _simulate_mode(
         tr_f[step] = f_world[:, 2]
         tr_z[step] = z
         tr_x[step] = x_c
+        tr_n[step] = normal
 
     # --- per impact: truth, noise, trimming.
     out: list[Impact] = []
@@ -700,6 +745,7 @@ def _simulate_mode(
             dt,
             fg=float(fg[i]),
             t3_s=float(period[i]) if wheel else None,
+            normal_n=tr_n[:, i],
         )
         t1 = ev.t_state2_s - ev.t_state1_s
         t2 = ev.t_state3_s - ev.t_state2_s
