@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -22,9 +23,11 @@ from monitor.contact.checkpoint import LoadedModel, load_checkpoint
 from monitor.contact.features import (
     PITCH_ROW,
     STATS_COLS,
+    STRAPDOWN_GUARD_SAMPLES,
+    STRAPDOWN_PRE_SAMPLES,
     SegmentError,
-    contact_features,
-    segment_impact_release,
+    _contact_features,
+    _segment_impact_release,
 )
 from monitor.status import Level
 
@@ -90,6 +93,15 @@ def _frozen(net: torch.nn.Module, width: int) -> Callable[[torch.Tensor], torch.
     return out
 
 
+def _as_float(a: ArrayLike) -> NDArray[np.floating[Any]]:
+    """``np.asarray(a, dtype=float)``, but a float32 array as it is (the feature step converts what it
+    reads: the same values, without a float64 copy of the whole record)."""
+    if isinstance(a, np.ndarray) and a.dtype in (np.float32, np.float64):
+        return a
+    out: NDArray[np.float64] = np.asarray(a, dtype=float)
+    return out
+
+
 class ContactEstimator:
     """Two-branch CNN estimator of (H, D1, D2) for one wheel-leg impact.
 
@@ -117,6 +129,7 @@ class ContactEstimator:
         self.ft_rate_hz = float(self.model.meta.get("ft_rate_hz", 200.0))
         self.imu_rate_hz = float(self.model.meta.get("imu_rate_hz", 400.0))
         self._scale = self.model.input_scale.numpy()
+        self._scale3 = self._scale[None, :, None]
         self.n_stats_cols = int(self.model.meta.get("n_stats_cols", 0))
         self.n_release_cols = int(self.model.meta.get("n_release_cols", 0))
         # v12: the release block's pitch row (features.release_pitch) is part of the input
@@ -142,24 +155,37 @@ class ContactEstimator:
         ``n_release_cols`` (v11). Its pitch row (``PITCH_ROW``, v12) is used by a checkpoint
         with ``release_pitch`` (it must then be filled) and zeroed for the others (v11's layout).
         """
+        return self._features(signals, imu_pre, release)
+
+    def _features(
+        self,
+        signals: NDArray[np.float64],
+        imu_pre: NDArray[np.float64] | None,
+        release: NDArray[np.float32] | None,
+        raw_peak: int | None = None,
+        own_release: bool = False,
+    ) -> NDArray[np.float32]:
+        """:meth:`features` (``raw_peak``: the segment's force peak index, if known;
+        ``own_release``: ``release`` is a float32 block of our own that may be modified)."""
         if self.n_release_cols and release is None:
             raise SegmentError("this checkpoint's readout needs the release block (segment_impact_release)")
         if self.n_release_cols and release is not None:
-            release = np.array(release, dtype=np.float32)
+            release = np.asarray(release, dtype=np.float32) if own_release else np.array(release, dtype=np.float32)
             if release.ndim != 2 or release.shape[0] != 12:
                 raise ValueError(f"release: expected shape (12, k), got {release.shape}")
             if not self.release_pitch:
                 release[PITCH_ROW] = 0.0
-            elif not np.any(release[PITCH_ROW]):
+            elif not release[PITCH_ROW].any():
                 raise SegmentError("this checkpoint's readout needs the release block's pitch row (pitch=True)")
-        return contact_features(
+        return _contact_features(
             signals,
             self.max_segment,
-            stats=self.n_stats_cols > 0,
-            ft_rate_hz=self.ft_rate_hz,
-            imu_pre=imu_pre,
-            n_stats_cols=self.n_stats_cols or STATS_COLS,
-            release=release if self.n_release_cols else None,
+            self.n_stats_cols > 0,
+            self.ft_rate_hz,
+            imu_pre,
+            self.n_stats_cols or STATS_COLS,
+            release if self.n_release_cols else None,
+            raw_peak,
         )
 
     def impact_features(
@@ -167,23 +193,25 @@ class ContactEstimator:
     ) -> tuple[NDArray[np.float32], tuple[int, int]]:
         """Segmentation + the network's input (12, n_features) of one raw impact, and its segment
         [start, end) in F/T samples; raises SegmentError (bad input: ValueError)."""
-        sig, pre, rel, seg = segment_impact_release(
+        sig, pre, rel, seg, raw_peak = _segment_impact_release(
             ft,
             imu,
             ft_t_s,
             imu_t_s,
-            ft_rate_hz=self.ft_rate_hz,
-            imu_rate_hz=self.imu_rate_hz,
-            pitch=self.release_pitch,
+            self.ft_rate_hz,
+            self.imu_rate_hz,
+            STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES,
+            self.release_pitch,
         )
-        return self.features(sig, pre, rel), (seg.start, seg.end)
+        return self._features(sig, pre, rel, raw_peak, own_release=True), (seg.start, seg.end)
 
     def predict_features(self, x: NDArray[np.float32]) -> NDArray[np.float64]:
         """(B, 12, N) feature matrices -> (B, 3) predictions (H, D1, D2) [m]."""
         x = np.asarray(x, np.float32)
         if x.ndim != 3 or x.shape[1] != 12 or x.shape[2] != self.n_features:
             raise ValueError(f"expected input (B, 12, {self.n_features}), got {tuple(x.shape)}")
-        xs = torch.from_numpy((np.asarray(x, np.float32) / self._scale[None, :, None]).astype(np.float32))
+        q = x / self._scale3  # the scaled input (float32 for a float32 scale, as before)
+        xs = torch.from_numpy(q if q.dtype == np.float32 else q.astype(np.float32))
         with torch.inference_mode():
             y = self._fast(xs) * self.model.target_std + self.model.target_mean
         out: NDArray[np.float64] = y.numpy().astype(np.float64) / 1000.0
@@ -196,8 +224,8 @@ class ContactEstimator:
 
         Time stamps (seconds, one clock) default to ``k / rate`` from 0 for both sensors.
         """
-        f = np.asarray(ft, dtype=float)
-        i = np.asarray(imu, dtype=float)
+        f = _as_float(ft)
+        i = _as_float(imu)
         if f.ndim != 2 or f.shape[1] != 6:
             raise ValueError(f"ft: expected shape (n, 6) [Fx Fy Fz Tx Ty Tz], got {f.shape}")
         if i.ndim != 2 or i.shape[1] != 6:

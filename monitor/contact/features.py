@@ -34,10 +34,10 @@ compliance with the physical stable-slippage estimate built from it (:func:`rele
 from __future__ import annotations
 
 import math
-import warnings
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pywt
@@ -122,6 +122,7 @@ PITCH_MIN_GRADE_RAD = 0.022  # |alpha_x| below this (1.3 deg) is level: no cross
 PITCH_LEAD_SURE_S = 0.6e-3  # a crossing that leads the release by more than this is taken (see release_pitch)
 PITCH_LEAD_SPLIT_S = 0.3e-3  # ... between 0 and PITCH_LEAD_SURE_S: the midpoint, or the likelier case
 PITCH_HEDGE_GAP_N = 3.8  # the midpoint when the two cases differ by less than this (1.9 mm at k_x = 2 kN/m)
+_RELEASE_ROWS = np.array(RELEASE_CHANNELS)
 MIN_SEGMENT = 16  # fewer contact samples than this (80 ms at 200 Hz) is not an impact
 TARE_SAMPLES = 20  # the F/T tare window: this many samples (100 ms at 200 Hz) ...
 TARE_GUARD_SAMPLES = 4  # ... ending this many samples (20 ms) before the detected contact start
@@ -160,6 +161,18 @@ def _check(arr: ArrayLike, name: str, cols: int) -> NDArray[np.float64]:
     return a
 
 
+def _check_raw(arr: ArrayLike, name: str, cols: int) -> NDArray[np.floating[Any]]:
+    """:func:`_check`, but a float32 array is kept as it is (its values are exact as float64;
+    each use converts what it reads, so no copy of the whole record is made)."""
+    if isinstance(arr, np.ndarray) and arr.dtype in (np.float32, np.float64):
+        a: NDArray[np.floating[Any]] = arr
+    else:
+        a = np.asarray(arr, dtype=float)
+    if a.ndim != 2 or a.shape[1] != cols:
+        raise ValueError(f"{name}: expected shape (n, {cols}), got {a.shape}")
+    return a
+
+
 def align_imu(ft_t_s: ArrayLike, imu_t_s: ArrayLike, imu: ArrayLike) -> NDArray[np.float64]:
     """IMU samples at the F/T stamps, shape (n, 6): 2-tap mean, then linear interpolation.
 
@@ -168,30 +181,94 @@ def align_imu(ft_t_s: ArrayLike, imu_t_s: ArrayLike, imu: ArrayLike) -> NDArray[
     ft_t = np.asarray(ft_t_s, dtype=float)
     it = np.asarray(imu_t_s, dtype=float)
     im = _check(imu, "imu", 6)
+    _check_imu_stamps(it, im)
+    return _align_into(np.empty((ft_t.shape[0], 6)), ft_t, it, im)
+
+
+def _check_imu_stamps(it: NDArray[np.float64], im: NDArray[np.floating[Any]]) -> None:
     if it.shape != (im.shape[0],):
         raise ValueError(f"imu_t_s: expected shape ({im.shape[0]},), got {it.shape}")
     if im.shape[0] < 2:
         raise SegmentError("too few IMU samples (need >= 2)")
-    if np.any(np.diff(it) <= 0):
+    if (it[1:] - it[:-1] <= 0).any():  # np.diff(it) <= 0
         raise SegmentError("IMU time stamps must increase")
-    sm = 0.5 * (im[1:] + im[:-1])
+
+
+def _align_into(
+    out: NDArray[np.float64], ft_t: NDArray[np.float64], it: NDArray[np.float64], im: NDArray[np.floating[Any]]
+) -> NDArray[np.float64]:
+    """:func:`align_imu` on checked arrays, written into ``out`` (n, 6) (a view is fine). The same
+    ``np.interp`` per channel, on contiguous channel rows (the same floats, fewer copies)."""
+    imt = np.ascontiguousarray(im.T, dtype=float)
+    sm = 0.5 * (imt[:, 1:] + imt[:, :-1])
     st = 0.5 * (it[1:] + it[:-1])
-    return np.stack([np.interp(ft_t, st, sm[:, c]) for c in range(6)], axis=1)
+    for c in range(6):
+        out[:, c] = np.interp(ft_t, st, sm[c])
+    return out
+
+
+def _align_rows(
+    full: NDArray[np.float64],
+    ft_t: NDArray[np.float64],
+    it: NDArray[np.float64],
+    im: NDArray[np.floating[Any]],
+    r0: int,
+    r1: int,
+) -> bool:
+    """:func:`_align_into` on the rows [r0, r1) of ``full`` only (the other IMU rows: NaN), for
+    increasing F/T stamps ``ft_t``; False (nothing written) where that is not sure to give the
+    same floats as the whole record's alignment.
+
+    ``np.interp`` gives each stamp the value of the interval of the IMU midpoints that holds it
+    (the same formula whichever part of the midpoints it is given, as long as that part holds
+    the interval, and its edge values where the stamp lies outside all of them), so it is given
+    the midpoints from the interval of the first stamp to the one after the last stamp's. Its
+    slopes are computed one way when it has fewer points than stamps and another way otherwise:
+    the part is used only where both the whole record and the part have more points than stamps."""
+    n = full.shape[0]
+    lxp = im.shape[0] - 1
+    if lxp <= n:
+        return False
+    st = 0.5 * (it[1:] + it[:-1])
+    xs = ft_t[r0:r1]
+    a = max(0, int(st.searchsorted(xs[0], side="right")) - 1)
+    b = min(lxp, int(st.searchsorted(xs[-1], side="right")) + 1)
+    if b - a <= r1 - r0:
+        return False
+    imt = np.ascontiguousarray(im[a : b + 1].T, dtype=float)
+    sm = 0.5 * (imt[:, 1:] + imt[:, :-1])
+    sts = st[a:b]
+    out = full[:, 6:]
+    out[:r0] = np.nan
+    out[r1:] = np.nan
+    for c in range(6):
+        out[r0:r1, c] = np.interp(xs, sts, sm[c])
+    return True
 
 
 def _detect(
-    f: NDArray[np.float64], tare: float, sigma: float, min_threshold_n: float, noise_factor: float, first: int = 0
+    f: NDArray[np.float64],
+    tare: float,
+    sigma: float,
+    min_threshold_n: float,
+    noise_factor: float,
+    first: int = 0,
+    onset: tuple[int, int] | None = None,
 ) -> Segment:
     """Contact [start, end) in the z force ``f`` tared by ``tare`` with noise ``sigma`` (one
     pass), looked for from sample ``first`` on (the start of the tare window: what comes
-    before it is not part of this record's idle level)."""
+    before it is not part of this record's idle level). ``onset``: its :func:`_onset`, if known."""
     thr = max(min_threshold_n, noise_factor * sigma)
-    ft = f - tare
-    on, start = _onset(ft, thr, first)
-    peak = on + int(np.argmax(ft[on:]))
-    below = ft[peak:] <= thr
-    three = np.flatnonzero(below[:-2] & below[1:-1] & below[2:]) if below.size >= 3 else np.zeros(0, np.int64)
-    end = peak + int(three[0]) if three.size else -1
+    on, start = _onset(f, tare, thr, first) if onset is None else onset
+    g = f[on:] - tare  # the tared force from the onset on (its maximum comes after it)
+    peak = int(g.argmax())
+    below = g[peak:] <= thr
+    if below.size >= 3:
+        three = below[:-2] & below[1:-1] & below[2:]
+        j = int(three.argmax())
+        end = on + peak + j if three[j] else -1
+    else:
+        end = -1
     if end < 0:
         raise SegmentError("contact never breaks within the record (no lift-off)")
     if end - start < MIN_SEGMENT:
@@ -199,13 +276,35 @@ def _detect(
     return Segment(start=start, end=end, threshold_n=thr, tare=(tare,))
 
 
-def _onset(ft: NDArray[np.float64], thr: float, first: int) -> tuple[int, int]:
-    """(first sample above ``thr`` from ``first`` on, the contact start backed up from it)."""
-    hit = ft[first:] > thr
-    if not hit.any():
-        raise SegmentError(f"no contact found: z force never exceeds the {thr:.2f} N threshold")
-    on = first + int(np.argmax(hit))
-    low = np.flatnonzero(ft[first:on] <= thr / 3.0)
+_ONSET_CHUNK = 64  # samples of the tared force examined first for the onset (then the rest; the same result)
+
+
+def _onset(f: NDArray[np.float64], tare: float, thr: float, first: int) -> tuple[int, int]:
+    """(first sample from ``first`` on whose tared force ``f - tare`` exceeds ``thr``, the contact
+    start backed up from it: after the last sample from ``first`` on before it at or below a
+    third of ``thr``). The tared force is formed only where it is looked at (the first
+    ``_ONSET_CHUNK`` samples, the first crossing is usually among them, then the rest), the same values."""
+    n = f.shape[0]
+    a = first
+    while True:
+        if a >= n:
+            raise SegmentError(f"no contact found: z force never exceeds the {thr:.2f} N threshold")
+        b = min(n, a + _ONSET_CHUNK) if a == first else n  # a first chunk, then the rest
+        hit = f[a:b] - tare > thr
+        i = int(hit.argmax())
+        if hit[i]:
+            on = a + i
+            break
+        a = b
+    third = thr / 3.0
+    lo = max(first, on - 16)
+    tail = (f[lo:on] - tare).tolist()  # the foot is usually a few samples before the crossing
+    for j in range(len(tail) - 1, -1, -1):
+        if tail[j] <= third:
+            return on, lo + j + 1
+    if lo == first:
+        return on, on
+    low = np.flatnonzero(f[first:lo] - tare <= third)
     return on, (first + int(low[-1]) + 1 if low.size else on)
 
 
@@ -219,6 +318,34 @@ def tare_window(start: int) -> tuple[int, int]:
             f"too few pre-contact samples for the tare: {start} before the detected contact (need >= {need})"
         )
     return start - need, start - TARE_GUARD_SAMPLES
+
+
+def _median_sorted(xs: list[float]) -> float:
+    """The median of sorted floats, as ``np.median`` gives it (the mean of the middle two)."""
+    m = len(xs) // 2
+    return xs[m] if len(xs) % 2 else 0.5 * (xs[m - 1] + xs[m])
+
+
+def _robust(base: NDArray[np.float64]) -> tuple[float, float]:
+    """(median, 1.4826 x the median absolute deviation) of a few samples, on Python floats
+    (the same values as ``np.median`` on the arrays: sorting and these operations are exact)."""
+    xs = sorted(base.tolist())
+    t = _median_sorted(xs)
+    m = len(xs) // 2
+    # |v - t| of the sorted samples: t - v below the median (exact: the negated difference),
+    # v - t above it; two sorted runs, merged by the sort
+    dev = [t - v for v in xs[m - 1 :: -1]] + [v - t for v in xs[m:]]
+    dev.sort()
+    return t, 1.4826 * _median_sorted(dev)
+
+
+def _median_rows(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``np.median(x, axis=0)`` (the same floats: the middle value, or the mean of the middle two)."""
+    xs = x.copy()  # np.sort(x, axis=0)
+    xs.sort(axis=0)
+    m = xs.shape[0] // 2
+    out: NDArray[np.float64] = xs[m].copy() if xs.shape[0] % 2 else 0.5 * (xs[m - 1] + xs[m])
+    return out
 
 
 def find_segment(fz_n: ArrayLike, *, min_threshold_n: float = 2.0, noise_factor: float = 6.0) -> Segment:
@@ -247,30 +374,35 @@ def find_segment(fz_n: ArrayLike, *, min_threshold_n: float = 2.0, noise_factor:
         raise SegmentError(f"too few samples: {f.size} (need >= {_BASELINE_SAMPLES + MIN_SEGMENT})")
     if not np.all(np.isfinite(f)):
         raise SegmentError("NaN or inf in the force samples")
+    return _find_segment(np.ascontiguousarray(f), min_threshold_n, noise_factor)
 
-    def median(x: NDArray[np.float64]) -> float:  # np.median's value (the same floats), faster on 20 samples
-        xs = np.sort(x)
-        m = xs.size // 2
-        return float(xs[m]) if xs.size % 2 else float(0.5 * (xs[m - 1] + xs[m]))
 
-    def robust(base: NDArray[np.float64]) -> tuple[float, float]:
-        t = median(base)
-        return t, 1.4826 * median(np.abs(base - t))
+def _find_segment(f: NDArray[np.float64], min_threshold_n: float, noise_factor: float) -> Segment:
+    """:func:`find_segment` on a checked, finite, long enough 1-D force."""
+
+    # own_start's work per start k: the tare and noise of its window and its onset (own(k)
+    # reuses them: the same values, computed once)
+    onsets: dict[int, tuple[float, float, int, int]] = {}
 
     def own(k: int) -> Segment:  # the detection with the tare window of a start at k
         lo, hi = tare_window(k)
-        return _detect(f, *robust(f[lo:hi]), min_threshold_n, noise_factor, lo)
+        if k in onsets:
+            tare, sigma, on, start = onsets[k]
+            return _detect(f, tare, sigma, min_threshold_n, noise_factor, lo, (on, start))
+        return _detect(f, *_robust(f[lo:hi]), min_threshold_n, noise_factor, lo)
 
     starts: dict[int, int] = {}
 
     def own_start(k: int) -> int:  # only the start of own(k) (the iteration needs no more)
         if k not in starts:
             lo, hi = tare_window(k)
-            tare, sigma = robust(f[lo:hi])
-            starts[k] = _onset(f - tare, max(min_threshold_n, noise_factor * sigma), lo)[1]
+            tare, sigma = _robust(f[lo:hi])
+            on, start = _onset(f, tare, max(min_threshold_n, noise_factor * sigma), lo)
+            onsets[k] = (tare, sigma, on, start)
+            starts[k] = start
         return starts[k]
 
-    seg = _detect(f, *robust(f[:_BASELINE_SAMPLES]), min_threshold_n, noise_factor)
+    seg = _detect(f, *_robust(f[:_BASELINE_SAMPLES]), min_threshold_n, noise_factor)
     j = 0
     while seg.start <= j + _BASELINE_SAMPLES and j < 2 * _BASELINE_SAMPLES:
         # "contact" right at the end of the first-pass window: the window's level is off (e.g.
@@ -278,7 +410,7 @@ def find_segment(fz_n: ArrayLike, *, min_threshold_n: float = 2.0, noise_factor:
         j += _BASELINE_SAMPLES
         if f.size < j + _BASELINE_SAMPLES + MIN_SEGMENT:
             break
-        seg = _detect(f, *robust(f[j : j + _BASELINE_SAMPLES]), min_threshold_n, noise_factor, j)
+        seg = _detect(f, *_robust(f[j : j + _BASELINE_SAMPLES]), min_threshold_n, noise_factor, j)
     # The window moves with the start it was taken for: iterate to a fixed point (a start whose
     # own window gives it back; a cycle of two neighbouring starts, which the noise can make,
     # ends at its earlier one). The noise can also leave two neighbouring fixed points; the
@@ -318,25 +450,48 @@ def _segment_all(
     ft_rate_hz: float,
     imu_rate_hz: float,
     pre_samples: int = 0,
-) -> tuple[NDArray[np.float64], Segment]:
-    """The whole record's tared F/T and aligned IMU channels (n, 12), and the segment (tare in it).
-    ``pre_samples``: what the caller will cut before the segment (checked first: >= 0)."""
+) -> tuple[NDArray[np.float64], Segment, NDArray[np.float64], NDArray[np.float64], NDArray[np.floating[Any]], int]:
+    """The whole record's tared F/T and aligned IMU channels (n, 12), and the segment (tare in it);
+    then the F/T and IMU stamps and the IMU samples as floats (checked: finite, the IMU stamps
+    increasing) and :func:`force_peak_index` of the segment's z force. ``pre_samples``: what the
+    caller will cut before the segment (checked first: >= 0).
+
+    With the default stamps, the IMU channels are aligned only on the rows that are read (the
+    ``pre_samples`` before the segment, the segment, the release window; the same values as the
+    whole record's, see :func:`_align_rows`); the other rows hold NaN."""
     if pre_samples < 0:
         raise ValueError(f"pre_samples must be >= 0, got {pre_samples}")
-    f = _check(ft, "ft", 6)
-    i = _check(imu, "imu", 6)
-    if not np.all(np.isfinite(f)) or not np.all(np.isfinite(i)):
+    f = _check_raw(ft, "ft", 6)
+    i = _check_raw(imu, "imu", 6)
+    if not np.isfinite(f).all() or not np.isfinite(i).all():
         raise SegmentError("NaN or inf in the samples")
     ft_t = np.arange(f.shape[0]) / ft_rate_hz if ft_t_s is None else np.asarray(ft_t_s, dtype=float)
     imu_t = np.arange(i.shape[0]) / imu_rate_hz if imu_t_s is None else np.asarray(imu_t_s, dtype=float)
     if ft_t.shape != (f.shape[0],):
         raise ValueError(f"ft_t_s: expected shape ({f.shape[0]},), got {ft_t.shape}")
-    seg = find_segment(f[:, 2])
+    if f.shape[0] < _BASELINE_SAMPLES + MIN_SEGMENT:  # find_segment's checks (the samples are finite)
+        raise SegmentError(f"too few samples: {f.shape[0]} (need >= {_BASELINE_SAMPLES + MIN_SEGMENT})")
+    seg = _find_segment(np.ascontiguousarray(f[:, 2], dtype=float), 2.0, 6.0)
     lo, hi = tare_window(seg.start)
-    tare = np.median(f[lo:hi], axis=0)
-    aligned = align_imu(ft_t, imu_t, i)
-    full = np.concatenate([f - tare[None, :], aligned], axis=1)
-    return full, Segment(seg.start, seg.end, seg.threshold_n, tuple(float(x) for x in tare))
+    tare = _median_rows(np.asarray(f[lo:hi], dtype=float))
+    if imu_t_s is not None or not 1e-3 < imu_rate_hz < 1e9 or i.shape[0] < 2:
+        _check_imu_stamps(imu_t, i)  # k / rate stamps increase (what align_imu checks)
+    n = f.shape[0]
+    full = np.empty((n, 12))
+    np.subtract(f, tare, out=full[:, :6])
+    raw_peak = _peak_index(full[seg.start : seg.end, 2])
+    # the IMU rows the callers read: the pre-contact rows, the segment and the release window
+    # (release_window's k: the first F_z <= 0 after the state 2 p)
+    p = seg.start + min(max(raw_peak, 1), seg.end - seg.start - 1)
+    after = full[p + 1 :, 2] <= 0.0
+    j = int(after.argmax()) if after.size else 0
+    k = p + 1 + j if after.size and after[j] else n - 1
+    r0, r1 = max(0, seg.start - pre_samples), max(seg.end, min(k + RELEASE_OFFSETS[1], n))
+    default_stamps = ft_t_s is None and imu_t_s is None and 1e-3 < ft_rate_hz < 1e9 and 1e-3 < imu_rate_hz < 1e9
+    if not (default_stamps and _align_rows(full, ft_t, imu_t, i, r0, r1)):
+        _align_into(full[:, 6:], ft_t, imu_t, i)
+    segment = Segment(seg.start, seg.end, seg.threshold_n, tuple(tare.tolist()))
+    return full, segment, ft_t, imu_t, i, raw_peak
 
 
 def segment_impact_pre(
@@ -351,7 +506,7 @@ def segment_impact_pre(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], Segment]:
     """:func:`segment_impact`, plus the aligned IMU rows (<= ``pre_samples``, 6) just before the
     segment (at the F/T stamps; fewer where the record starts later), for :func:`strapdown_stats`."""
-    full, seg = _segment_all(ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz, pre_samples)
+    full, seg, _, _, _, _ = _segment_all(ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz, pre_samples)
     sig, pre = _cut(full, seg, pre_samples)
     return sig, pre, seg
 
@@ -379,32 +534,37 @@ def release_window(full: ArrayLike, start: int, end: int) -> NDArray[np.float32]
     return _release_window(full, start, end)[0]
 
 
-def _release_window(full: ArrayLike, start: int, end: int) -> tuple[NDArray[np.float32], int]:
-    """:func:`release_window` and the detected state 2 (F/T sample index) it used."""
+def _release_window(
+    full: ArrayLike, start: int, end: int, raw_peak: int | None = None
+) -> tuple[NDArray[np.float32], int]:
+    """:func:`release_window` and the detected state 2 (F/T sample index) it used (``raw_peak``:
+    :func:`force_peak_index` of the segment's z force, if known)."""
     x = np.asarray(full, dtype=float)
     if x.ndim != 2 or x.shape[1] != 12:
         raise ValueError(f"full: expected shape (n, 12), got {x.shape}")
     n = x.shape[0]
     if not 0 <= start < end <= n or end - start < 2:
         raise ValueError(f"segment [{start}, {end}) does not fit a record of {n} samples")
-    p = start + min(max(force_peak_index(x[start:end, 2]), 1), end - start - 1)
     fz = x[:, 2]
-    after = np.flatnonzero(fz[p + 1 :] <= 0.0)
-    k = p + 1 + int(after[0]) if after.size else n - 1
-    idx = np.clip(np.arange(k + RELEASE_OFFSETS[0], k + RELEASE_OFFSETS[1]), 0, n - 1)
+    rp = _peak_index(fz[start:end]) if raw_peak is None else raw_peak
+    p = start + min(max(rp, 1), end - start - 1)
+    after = fz[p + 1 :] <= 0.0
+    j = int(after.argmax()) if after.size else 0
+    k = p + 1 + j if after.size and after[j] else n - 1
+    lo, hi = k + RELEASE_OFFSETS[0], k + RELEASE_OFFSETS[1]
+    rows = x[lo:hi] if lo >= 0 and hi <= n else x[np.clip(np.arange(lo, hi), 0, n - 1)]
     out = np.zeros((12, RELEASE_COLS), np.float32)
-    ch = list(RELEASE_CHANNELS)
-    out[ch, : RELEASE_COLS - 1] = x[idx][:, ch].T
-    a, b = fz[k - 1], fz[k]
-    w = float(np.clip(a / (a - b), 0.0, 1.0)) if a > b else 1.0
-    out[0, RELEASE_COLS - 1] = x[k - 1, 0] + w * (x[k, 0] - x[k - 1, 0])
+    out[_RELEASE_ROWS, : RELEASE_COLS - 1] = rows.T[_RELEASE_ROWS]
+    a, b = float(fz[k - 1]), float(fz[k])
+    w = min(max(a / (a - b), 0.0), 1.0) if a > b else 1.0  # np.clip's value (a - b > 0: no NaN)
+    x0, x1 = float(x[k - 1, 0]), float(x[k, 0])
+    out[0, RELEASE_COLS - 1] = x0 + w * (x1 - x0)
     out[1, RELEASE_COLS - 1] = w
     return out, p
 
 
-def _line(u: NDArray[np.float64], v: NDArray[np.float64]) -> tuple[float, float]:
+def _line(us: list[float], vs: list[float]) -> tuple[float, float]:
     """Least-squares line v = slope u + intercept through a few points (slope 0 when u does not vary)."""
-    us, vs = u.tolist(), v.tolist()
     mu, mv = sum(us) / len(us), sum(vs) / len(vs)
     ss = sum((a - mu) ** 2 for a in us)
     slope = sum((a - mu) * (b - mv) for a, b in zip(us, vs, strict=True)) / ss if ss > 1e-300 else 0.0
@@ -485,7 +645,7 @@ def _release_pitch(
     x: NDArray[np.float64],
     start: int,
     end: int,
-    im: NDArray[np.float64],
+    im: NDArray[np.floating[Any]],
     tf0: NDArray[np.float64],
     ti0: NDArray[np.float64],
     ft_rate_hz: float,
@@ -493,11 +653,14 @@ def _release_pitch(
     pitch_stiffness_n_rad: float,
     peak: int | None = None,
 ) -> NDArray[np.float64]:
-    """:func:`release_pitch` on checked, finite arrays (``peak``: the detected state 2, if known)."""
+    """:func:`release_pitch` on checked, finite arrays (``peak``: the detected state 2, if known).
+
+    Scalars are taken as Python floats and the few-sample steps run on lists: the same IEEE
+    operations in the same order as on the arrays (the function's values are unchanged)."""
     n = x.shape[0]
     lo, hi = tare_window(start)
     fz, fx = x[:, 2], x[:, 0]
-    p = start + min(max(force_peak_index(fz[start:end]), 1), end - start - 2) if peak is None else int(peak)
+    p = start + min(max(_peak_index(fz[start:end]), 1), end - start - 2) if peak is None else int(peak)
     below = fz[p + 1 :] <= 0.0
     k0 = int(below.argmax()) if below.size else 0
     if not below.size or not below[k0]:
@@ -506,23 +669,32 @@ def _release_pitch(
     # the integrated gyro y: shear at the IMU sample boundaries (end of each sample); the IMU
     # stamps increase (searched, not scanned)
     dt_i = 1.0 / imu_rate_hz
-    j0 = int(np.searchsorted(ti0, tf0[lo]))
-    j1 = int(np.searchsorted(ti0, tf0[hi] - dt_i, side="right"))  # samples j0 .. j1 - 1 lie in the tare window
+    j0 = int(ti0.searchsorted(tf0[lo]))
+    j1 = int(ti0.searchsorted(tf0[hi] - dt_i, side="right"))  # samples j0 .. j1 - 1 lie in the tare window
     if j1 - j0 < 2:
         raise SegmentError("too few IMU samples in the tare window for the gyro bias")
     # integrated only as far as needed: 10 samples past the F/T sample after the F_z zero
-    j_end = min(im.shape[0], int(np.searchsorted(ti0, tf0[min(k + 1, n - 1)])) + 10)
+    j_end = min(im.shape[0], int(ti0.searchsorted(tf0[min(k + 1, n - 1)])) + 10)
     g = im[j0:j_end, 1].astype(np.float64)
     sx = np.zeros(j_end + 1)
-    sx[j0 + 1 :] = np.cumsum(g - float(g[: j1 - j0].mean())) * (dt_i * pitch_stiffness_n_rad)
-    tb = np.concatenate([ti0[:1], ti0[:j_end] + dt_i])
-    tf = tf0 + 0.5 / ft_rate_hz  # an F/T block mean of a linear signal is its value at mid-period
+    gb = g[: j1 - j0]
+    bias = float(np.add.reduce(gb)) / gb.size if gb.size else float(gb.mean())  # the mean's value
+    np.subtract(g, bias, out=g)
+    acc = sx[j0 + 1 :]
+    g.cumsum(out=acc)
+    np.multiply(acc, dt_i * pitch_stiffness_n_rad, out=acc)
+    tb = np.empty(j_end + 1)
+    tb[0] = ti0[0]
+    np.add(ti0[:j_end], dt_i, out=tb[1:])
+    h = 0.5 / ft_rate_hz  # an F/T block mean of a linear signal is its value at mid-period (tf = tf0 + h)
     # the grade along the motion from the stance means (p .. 3 samples before the F_z zero)
     st = slice(p, max(p + 5, k - 3))
     n_st = st.stop - st.start
-    fxm, fzm = float(fx[st].sum()) / n_st, float(fz[st].sum()) / n_st
-    sx_st = sx[int(np.searchsorted(tb, tf[st.start])) : int(np.searchsorted(tb, tf[st.stop - 1])) + 1]
-    sxm = float(sx_st.sum()) / sx_st.size
+    fxm, fzm = float(np.add.reduce(fx[st])) / n_st, float(np.add.reduce(fz[st])) / n_st
+    # tb's indices of the stance's first and last F/T sample and of the release search (below)
+    i_a, i_b, ja, jb = tb.searchsorted(tf0[[st.start, st.stop - 1, max(k - 4, p), k]] + h).tolist()
+    sx_st = sx[i_a : i_b + 1]
+    sxm = float(np.add.reduce(sx_st)) / sx_st.size
     rr = math.hypot(fxm, fzm)
     if not rr > 1e-6:
         raise SegmentError("no force in the stance (the grade cannot be found)")
@@ -531,33 +703,40 @@ def _release_pitch(
     a = min(roots, key=abs)
     sn, cn, ta = math.sin(a), math.cos(a), math.tan(a)
     # the state-2 time (parabola vertex at the F/T peak), shear and normal force there
-    den = fz[p - 1] - 2.0 * fz[p] + fz[p + 1]
-    vertex = min(max(0.5 * float(fz[p - 1] - fz[p + 1]) / float(den), -0.5), 0.5) if den < 0 else 0.0
-    t2 = float(tf[p] + vertex / ft_rate_hz)
+    z0, z1, z2 = fz[p - 1 : p + 2].tolist()
+    den = z0 - 2.0 * z1 + z2
+    vertex = min(max(0.5 * (z0 - z2) / den, -0.5), 0.5) if den < 0 else 0.0
+    t2 = (float(tf0[p]) + h) + vertex / ft_rate_hz
     sx2 = float(np.interp(t2, tb, sx))
     near = slice(p - 1, p + 2)
-    n2 = float(np.interp(t2, tf[near], cn * fz[near] - sn * fx[near]))
+    n2 = float(np.interp(t2, tf0[near] + h, cn * fz[near] - sn * fx[near]))
     # the release: the largest step of the integrated shear near the F_z zero crossing
-    ja = int(np.searchsorted(tb, tf[max(k - 4, p)]))
-    jb = min(int(np.searchsorted(tb, tf[k])) + 6, sx.size - 1)
+    jb = min(jb + 6, sx.size - 1)
     if jb - ja < 2 or ja - PITCH_LINE_BOUNDARIES < j0 + 1:
         raise SegmentError("too few IMU samples around the release")
-    jr = ja + 1 + int(np.argmax(np.abs(np.diff(sx[ja : jb + 1]))))
-    g_end = int(np.searchsorted(tf0 + 1.0 / ft_rate_hz, tb[jr - 1], side="right"))  # periods ending by then
-    good = np.arange(max(p + 1, g_end - PITCH_FIT_SAMPLES), g_end)
-    if good.size < 2:
+    sw = sx[ja : jb + 1].tolist()
+    steps = [abs(v1 - v0) for v0, v1 in zip(sw[:-1], sw[1:], strict=True)]
+    jr = ja + 1 + max(range(len(steps)), key=steps.__getitem__)  # np.argmax: the first largest
+    g_end = int((tf0 + 1.0 / ft_rate_hz).searchsorted(tb[jr - 1], side="right"))  # periods ending by then
+    g0 = max(p + 1, g_end - PITCH_FIT_SAMPLES)
+    if g_end - g0 < 2:
         raise SegmentError("too few F/T samples between the force peak and the release")
-    qa, qb = _line(tf[good] - tf[good[-1]], cn * fz[good] - sn * fx[good])
-    jj = np.arange(jr - PITCH_LINE_BOUNDARIES, jr)
-    qj = qa * (tb[jj] - tf[good[-1]]) + qb
-    beta, hold = _line(qj, sx[jj])
+    tg = [v + h for v in tf0[g0:g_end].tolist()]
+    t_last = tg[-1]
+    qa, qb = _line(
+        [v - t_last for v in tg],
+        [cn * zf - sn * xf for zf, xf in zip(fz[g0:g_end].tolist(), fx[g0:g_end].tolist(), strict=True)],
+    )
+    qj = [qa * (v - t_last) + qb for v in tb[jr - PITCH_LINE_BOUNDARIES : jr].tolist()]
+    beta, hold = _line(qj, sx[jr - PITCH_LINE_BOUNDARIES : jr].tolist())
     # physically |s_x| only falls with N as the sole unloads: what is held at N = 0 lies between
     # 0 and the last shear before the release (a fast, gradual unloading can mislead the line)
     s_b = float(sx[jr - 1])
     hold = min(max(hold, min(0.0, s_b)), max(0.0, s_b))
     den3 = sn * beta + cn
     q3 = -sn * hold / den3 if abs(den3) > 1e-9 else 0.0
-    q3 = min(q3, float(qj.max()))  # the crossing is not before the fitted boundaries
+    q_top = max(qj) if all(v == v for v in qj) else math.nan  # np.max's value (a NaN propagates)
+    q3 = min(q3, q_top)  # the crossing is not before the fitted boundaries
     f_rel = sx2 - n2 * ta
     sx3 = hold + beta * max(q3, 0.0)
     f_cross = sx2 - sx3 + (-ta * sx3 - n2) * ta
@@ -591,14 +770,29 @@ def segment_impact_release(
     """:func:`segment_impact_pre`, plus the release block (:func:`release_window`); with
     ``pitch`` (the default, v12) its row ``PITCH_ROW`` holds :func:`release_pitch`'s quantities
     (the first ``len(PITCH_NAMES)`` columns; zero in v11's layout, ``pitch=False``)."""
-    full, seg = _segment_all(ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz, pre_samples)
+    sig, pre, rel, seg, _ = _segment_impact_release(
+        ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz, pre_samples, pitch
+    )
+    return sig, pre, rel, seg
+
+
+def _segment_impact_release(
+    ft: ArrayLike,
+    imu: ArrayLike,
+    ft_t_s: ArrayLike | None,
+    imu_t_s: ArrayLike | None,
+    ft_rate_hz: float,
+    imu_rate_hz: float,
+    pre_samples: int,
+    pitch: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float32], Segment, int]:
+    """:func:`segment_impact_release`, and :func:`force_peak_index` of the segment's z force
+    (for :func:`_contact_features`: the same value, found once)."""
+    full, seg, ft_t, imu_t, i, raw_peak = _segment_all(ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz, pre_samples)
     sig, pre = _cut(full, seg, pre_samples)
-    rel, peak = _release_window(full, seg.start, seg.end)
+    rel, peak = _release_window(full, seg.start, seg.end, raw_peak)
     if pitch:
-        i = np.asarray(imu)  # the gyro column is converted where it is used
-        ft_t = np.arange(full.shape[0]) / ft_rate_hz if ft_t_s is None else np.asarray(ft_t_s, dtype=float)
-        imu_t = np.arange(i.shape[0]) / imu_rate_hz if imu_t_s is None else np.asarray(imu_t_s, dtype=float)
-        if ft_t_s is not None and np.any(np.diff(ft_t) <= 0):
+        if ft_t_s is not None and (ft_t[1:] - ft_t[:-1] <= 0).any():  # np.diff(ft_t) <= 0
             raise SegmentError("F/T time stamps must increase")
         # _segment_all checked every sample finite and the IMU stamps increasing
         vals = _release_pitch(
@@ -606,7 +800,7 @@ def segment_impact_release(
             peak=min(peak, seg.end - 2),  # release_window's state 2, clamped as release_pitch does
         )
         rel[PITCH_ROW, : len(PITCH_NAMES)] = vals.astype(np.float32)
-    return sig, pre, rel, seg
+    return sig, pre, rel, seg, raw_peak
 
 
 def segment_impact(
@@ -628,9 +822,13 @@ def segment_impact(
     return sig, seg
 
 
+_WAVELET_OBJ = pywt.Wavelet(WAVELET)
+_FEATURE_LENGTH: dict[int, int] = {}
+
+
 def _detail_length(n: int) -> int:
     total = 0
-    flen = pywt.Wavelet(WAVELET).dec_len
+    flen = _WAVELET_OBJ.dec_len
     for _ in range(LEVELS):
         n = pywt.dwt_coeff_len(n, flen, "symmetric")
         total += n
@@ -639,7 +837,23 @@ def _detail_length(n: int) -> int:
 
 def feature_length(max_segment: int = DEFAULT_MAX_SEGMENT) -> int:
     """N: detail coefficients of a ``max_segment``-sample signal over 5 db4 levels (the longest row)."""
-    return _detail_length(int(max_segment))
+    m = int(max_segment)
+    n = _FEATURE_LENGTH.get(m)
+    if n is None:
+        n = _FEATURE_LENGTH[m] = _detail_length(m)
+    return n
+
+
+def _check_segment(signals: ArrayLike) -> NDArray[np.float64]:
+    """The checks of :func:`dwt_features` (and so of :func:`contact_features`) on a segment (L, 12)."""
+    x = np.asarray(signals, dtype=float)
+    if x.ndim != 2 or x.shape[1] != 12:
+        raise ValueError(f"signals: expected shape (L, 12), got {x.shape}")
+    if x.shape[0] < MIN_SEGMENT:
+        raise SegmentError(f"segment too short: {x.shape[0]} samples (need >= {MIN_SEGMENT})")
+    if not np.isfinite(x).all():
+        raise SegmentError("NaN or inf in the segment")
+    return x
 
 
 def dwt_features(signals: ArrayLike, max_segment: int = DEFAULT_MAX_SEGMENT) -> NDArray[np.float32]:
@@ -648,28 +862,36 @@ def dwt_features(signals: ArrayLike, max_segment: int = DEFAULT_MAX_SEGMENT) -> 
     Each channel: ``pywt.wavedec(x, 'db4', level=5)``, detail coefficients cD5..cD1
     concatenated, zero-padded to N = :func:`feature_length`. Segments shorter than the
     level-5 minimum (224 samples) are still decomposed to five levels (boundary effects
-    accepted; PyWavelets' warning about it is silenced here on purpose).
+    accepted; ``wavedec``'s warning about it does not arise: its five ``pywt.dwt`` steps are
+    run here directly, the same transform).
     """
-    x = np.asarray(signals, dtype=float)
-    if x.ndim != 2 or x.shape[1] != 12:
-        raise ValueError(f"signals: expected shape (L, 12), got {x.shape}")
-    if x.shape[0] < MIN_SEGMENT:
-        raise SegmentError(f"segment too short: {x.shape[0]} samples (need >= {MIN_SEGMENT})")
-    if not np.all(np.isfinite(x)):
-        raise SegmentError("NaN or inf in the segment")
+    x = _check_segment(signals)
+    out = np.zeros((12, feature_length(max_segment)), np.float32)
+    _dwt_into(out, x, max_segment)
+    return out
+
+
+def _dwt_into(out: NDArray[np.float32], x: NDArray[np.float64], max_segment: int) -> None:
+    """The detail coefficients of the checked segment ``x`` (L, 12) into ``out`` (12, N), zero there."""
     q = max(1, math.ceil(x.shape[0] / max_segment))
     if q > 1:
         n = (x.shape[0] // q) * q
-        x = x[:n].reshape(n // q, q, 12).mean(axis=1)
-    n_feat = feature_length(max_segment)
-    out = np.zeros((12, n_feat), np.float32)
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="Level value of .* is too high", category=UserWarning)
-        coeffs = pywt.wavedec(x, WAVELET, level=LEVELS, axis=0, mode="symmetric")
-    det = np.concatenate(coeffs[1:], axis=0)  # (n_det, 12): cD5, cD4, ..., cD1
-    k = min(det.shape[0], n_feat)
-    out[:, :k] = det[:k].T
-    return out
+        x = np.add.reduce(x[:n].reshape(n // q, q, 12), axis=1) / q  # .mean(axis=1): the sum / q
+    # wavedec's levels on the channels as contiguous rows (the same per-channel arithmetic as
+    # along axis 0, without its per-column copies)
+    a = np.ascontiguousarray(x.T)
+    details = []
+    for _ in range(LEVELS):
+        a, d = pywt.dwt(a, _WAVELET_OBJ, "symmetric", axis=-1)
+        details.append(d)
+    n_feat = out.shape[1]
+    pos = 0
+    for d in reversed(details):  # cD5, cD4, ..., cD1
+        m = min(d.shape[1], n_feat - pos)
+        if m <= 0:
+            break
+        out[:, pos : pos + m] = d[:, :m]
+        pos += m
 
 
 def force_peak_index(fz_n: ArrayLike, halfwidth: int = 2) -> int:
@@ -681,8 +903,23 @@ def force_peak_index(fz_n: ArrayLike, halfwidth: int = 2) -> int:
     f = np.asarray(fz_n, dtype=float)
     if f.ndim != 1 or f.size == 0:
         raise ValueError("fz_n must be a non-empty 1-D array")
-    k0 = int(np.flatnonzero(f >= 0.9 * f.max())[0])
-    for k in range(k0, f.size):
+    return _peak_index(f, halfwidth)
+
+
+def _peak_index(f: NDArray[np.float64], halfwidth: int = 2) -> int:
+    """:func:`force_peak_index` of a non-empty 1-D float array (the first samples scanned as floats)."""
+    hit = f >= 0.9 * f.max()
+    k0 = int(hit.argmax())
+    if not hit[k0]:  # nothing reaches 0.9 of the maximum (a NaN, or a negative maximum): IndexError, as ever
+        k0 = int(np.flatnonzero(hit)[0])
+    n = f.size
+    scan = min(n, k0 + 32)  # the first ones as Python floats (the same comparisons and maxima)
+    lo = max(0, k0 - halfwidth)
+    w = f[lo : scan + halfwidth].tolist()
+    for k in range(k0, scan):
+        if w[k - lo] >= max(w[max(0, k - halfwidth) - lo : k + halfwidth + 1 - lo]):
+            return k
+    for k in range(scan, n):
         if f[k] >= f[max(0, k - halfwidth) : k + halfwidth + 1].max():
             return k
     return k0  # pragma: no cover - the global maximum is always a local one
@@ -710,20 +947,33 @@ def segment_stats(signals: ArrayLike, ft_rate_hz: float = 200.0) -> NDArray[np.f
         raise SegmentError("NaN or inf in the segment")
     if not ft_rate_hz > 0.0:
         raise ValueError(f"ft_rate_hz must be > 0, got {ft_rate_hz}")
-    dt = 1.0 / ft_rate_hz
-    n = x.shape[0]
-    p = min(max(force_peak_index(x[:, 2]), 1), n - 1)
-    a, b = x[:p], x[p:]
     out = np.zeros((12, SEGMENT_STATS_COLS), np.float32)
-    out[:, 0] = a.mean(axis=0)
-    out[:, 1] = b.mean(axis=0)
-    out[:, 2] = a.sum(axis=0) * dt
-    out[:, 3] = b.sum(axis=0) * dt
+    _segment_stats_into(out, x, 1.0 / ft_rate_hz, min(max(_peak_index(x[:, 2]), 1), x.shape[0] - 1))
+    return out
+
+
+def _segment_stats_into(out: NDArray[np.float32], x: NDArray[np.float64], dt: float, p: int) -> None:
+    """:func:`segment_stats` of the checked segment ``x`` with its state 2 ``p`` into ``out`` (12, 8), zero.
+
+    The same floats as the ``mean``/``sum``/``std`` calls it replaces: each mean is the sum
+    divided by the count, and the standard deviation is numpy's own sequence of operations."""
+    n = x.shape[0]
+    sa = np.add.reduce(x[:p], axis=0)
+    sb = np.add.reduce(x[p:], axis=0)
+    out[:, 0] = sa / p
+    out[:, 1] = sb / (n - p)
+    out[:, 2] = sa * dt
+    out[:, 3] = sb * dt
     out[:, 4] = x[p]
-    out[:, 5] = x.std(axis=0)
+    mean = np.add.reduce(x, axis=0, keepdims=True)
+    np.true_divide(mean, n, out=mean)
+    dev = np.subtract(x, mean)
+    np.square(dev, out=dev)
+    var = np.add.reduce(dev, axis=0)
+    np.true_divide(var, n, out=var)
+    out[:, 5] = np.sqrt(var, out=var)
     out[:3, 6] = (math.log(n * dt), p * dt, (n - p) * dt)
     out[:, 7] = (np.arange(n, dtype=float) * dt) @ x * dt
-    return out
 
 
 def contact_features(
@@ -747,27 +997,56 @@ def contact_features(
     ``SEGMENT_STATS_COLS`` (the statistics without the strapdown, the layout of checkpoints
     trained before it).
     """
-    det = dwt_features(signals, max_segment)
+    return _contact_features(signals, max_segment, stats, ft_rate_hz, imu_pre, n_stats_cols, release)
+
+
+def _contact_features(
+    signals: ArrayLike,
+    max_segment: int,
+    stats: bool,
+    ft_rate_hz: float,
+    imu_pre: ArrayLike | None,
+    n_stats_cols: int,
+    release: ArrayLike | None,
+    raw_peak: int | None = None,
+) -> NDArray[np.float32]:
+    """:func:`contact_features` (``raw_peak``: :func:`force_peak_index` of the segment's z force,
+    if known). All checks first, in the order of the composed functions, then one output matrix."""
+    x = _check_segment(signals)
+    n_feat = feature_length(max_segment)
     if not stats:
+        det = np.zeros((12, n_feat), np.float32)
+        _dwt_into(det, x, max_segment)
         return det
     if n_stats_cols not in (SEGMENT_STATS_COLS, STATS_COLS):
         raise ValueError(f"n_stats_cols must be {SEGMENT_STATS_COLS} or {STATS_COLS}, got {n_stats_cols}")
-    st = segment_stats(signals, ft_rate_hz)
-    if n_stats_cols == SEGMENT_STATS_COLS:
-        return np.concatenate([det, st], axis=1)
-    if imu_pre is None:
-        raise SegmentError("the strapdown statistics need the IMU samples before contact (imu_pre)")
-    x = np.asarray(signals, dtype=float)
-    peak = min(max(force_peak_index(x[:, 2]), 1), x.shape[0] - 1)
-    sd = strapdown_stats(imu_pre, x[:, 6:], peak, ft_rate_hz)
-    out = np.concatenate([det, st, sd], axis=1)
-    if out.shape[1] != det.shape[1] + STATS_COLS:  # pragma: no cover - the layout's own consistency
-        raise RuntimeError(f"feature layout: {out.shape[1]} columns, expected {det.shape[1] + STATS_COLS}")
-    if release is not None:
-        r = np.asarray(release, dtype=np.float32)
-        if r.shape != (12, RELEASE_COLS):
-            raise ValueError(f"release: expected shape (12, {RELEASE_COLS}), got {r.shape}")
-        out = np.concatenate([out, r], axis=1)
+    if not ft_rate_hz > 0.0:
+        raise ValueError(f"ft_rate_hz must be > 0, got {ft_rate_hz}")
+    n = x.shape[0]
+    p = min(max(_peak_index(x[:, 2]) if raw_peak is None else raw_peak, 1), n - 1)
+    dt = 1.0 / ft_rate_hz
+    pre: NDArray[np.float64] | None = None
+    r: NDArray[np.float32] | None = None
+    if n_stats_cols == STATS_COLS:
+        if imu_pre is None:
+            raise SegmentError("the strapdown statistics need the IMU samples before contact (imu_pre)")
+        pre = _check_strapdown_pre(imu_pre, (n, 6), p, ft_rate_hz)
+        if not np.isfinite(pre[pre.shape[0] - STRAPDOWN_PRE_SAMPLES - STRAPDOWN_GUARD_SAMPLES :]).all():
+            raise SegmentError("NaN or inf in the IMU samples")  # the segment's rows are checked above
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt_s must be > 0, got {dt}")
+        if release is not None:
+            r = np.asarray(release, dtype=np.float32)
+            if r.shape != (12, RELEASE_COLS):
+                raise ValueError(f"release: expected shape (12, {RELEASE_COLS}), got {r.shape}")
+    out = np.zeros((12, n_feat + n_stats_cols + (RELEASE_COLS if r is not None else 0)), np.float32)
+    _dwt_into(out[:, :n_feat], x, max_segment)
+    _segment_stats_into(out[:, n_feat : n_feat + SEGMENT_STATS_COLS], x, dt, p)
+    if pre is not None:
+        c = n_feat + SEGMENT_STATS_COLS
+        _strapdown_stats_into(out[:, c : c + STRAPDOWN_COLS], pre, x[:, 6:], p, ft_rate_hz)
+        if r is not None:
+            out[:, c + STRAPDOWN_COLS :] = r
     return out
 
 
@@ -791,18 +1070,11 @@ def impact_features(
     and the segment."""
     if release and not (stats and n_stats_cols == STATS_COLS):
         raise ValueError("the release block comes after the full statistics (stats=True, n_stats_cols=STATS_COLS)")
-    sig, pre, rel, seg = segment_impact_release(
-        ft, imu, ft_t_s, imu_t_s, ft_rate_hz=ft_rate_hz, imu_rate_hz=imu_rate_hz, pitch=bool(release and pitch)
+    pre_samples = STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES
+    sig, pre, rel, seg, raw_peak = _segment_impact_release(
+        ft, imu, ft_t_s, imu_t_s, ft_rate_hz, imu_rate_hz, pre_samples, bool(release and pitch)
     )
-    x = contact_features(
-        sig,
-        max_segment,
-        stats=stats,
-        ft_rate_hz=ft_rate_hz,
-        imu_pre=pre,
-        n_stats_cols=n_stats_cols,
-        release=rel if release else None,
-    )
+    x = _contact_features(sig, max_segment, stats, ft_rate_hz, pre, n_stats_cols, rel if release else None, raw_peak)
     return x, seg
 
 
@@ -890,24 +1162,7 @@ def strapdown_velocity(
         raise SegmentError("NaN or inf in the IMU samples")
     if not (math.isfinite(dt_s) and dt_s > 0.0):
         raise ValueError(f"dt_s must be > 0, got {dt_s}")
-    x = np.concatenate([pre, seg], axis=0).T  # (6, n)
-    n = x.shape[1]
-    ha, hb = _rotvec_quat(x[:3] * (0.5 * dt_s))  # half of each sample interval's rotation
-    qa, qb = _qmul(ha, hb, ha, hb)  # the whole interval's: exp(w dt) = exp(w dt / 2)^2
-    s = 1
-    while s < n:  # inclusive prefix product q_0 q_1 ... q_k (Hillis-Steele scan; associative)
-        qa[s:], qb[s:] = _qmul(qa[:-s], qb[:-s], qa[s:], qb[s:])
-        s *= 2
-    # attitude at the middle of each interval: the end of the previous one, then half of this one
-    pa = np.concatenate([np.ones(1, complex), qa[:-1]])
-    pb = np.concatenate([np.zeros(1, complex), qb[:-1]])
-    ma, mb = _qmul(pa, pb, ha, hb)
-    norm = np.sqrt(np.abs(ma) ** 2 + np.abs(mb) ** 2)
-    f = _rotate(ma / norm, mb / norm, x[3:])
-    p = pre.shape[0]
-    f_ref = f[:, :p].mean(axis=1)
-    dv = np.cumsum(f[:, p:] - f_ref[:, None], axis=1).T * dt_s
-    return dv, f_ref
+    return _strapdown_velocity(np.concatenate([pre, seg], axis=0).T.copy(), pre.shape[0], dt_s)
 
 
 def strapdown_stats(
@@ -934,8 +1189,68 @@ def strapdown_stats(
     gravity's up direction [m/s], |s1| and its horizontal part [m], |f_ref| [m/s^2]; rows 9-11
     zero.
     """
-    pre = np.asarray(imu_pre, dtype=float)
     seg = np.asarray(imu_seg, dtype=float)
+    pre = _check_strapdown_pre(imu_pre, seg.shape, peak, ft_rate_hz)
+    end = min(seg.shape[0], peak + int(round(STRAPDOWN_HORIZON_S * ft_rate_hz)))
+    need = STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES
+    if not (np.all(np.isfinite(pre[pre.shape[0] - need :])) and np.all(np.isfinite(seg[:end]))):
+        raise SegmentError("NaN or inf in the IMU samples")
+    dt = 1.0 / ft_rate_hz
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt_s must be > 0, got {dt}")
+    out = np.zeros((12, STRAPDOWN_COLS), np.float32)
+    _strapdown_stats_into(out, pre, seg, peak, ft_rate_hz)
+    return out
+
+
+def _strapdown_velocity(x: NDArray[np.float64], p: int, dt_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`strapdown_velocity` of checked samples ``x`` (6, n) (C-contiguous rows; the reference
+    window: the first ``p`` columns). The same operations on the same floats, with fewer
+    temporaries: the products of :func:`_qmul` written into preallocated buffers."""
+    n = x.shape[1]
+    theta = x[:3] * (0.5 * dt_s)
+    tt = theta * theta
+    ang = np.sqrt((tt[0] + tt[1]) + tt[2])  # np.sum(tt, axis=0): the same order over 3 rows
+    half = 0.5 * ang
+    if ang.min() > 1e-6:  # _rotvec_quat's value where every angle is above its series threshold
+        k = np.sin(half) / ang
+    else:
+        k = np.where(ang > 1e-6, np.sin(half) / np.where(ang > 1e-6, ang, 1.0), 0.5 - ang * ang / 48.0)
+    ha = np.cos(half) + 1j * (theta[0] * k)  # half of each sample interval's rotation
+    hb = theta[1] * k + 1j * (theta[2] * k)
+    qa, qb = _qmul(ha, hb, ha, hb)  # the whole interval's: exp(w dt) = exp(w dt / 2)^2
+    b1, b2, b3, b4 = (np.empty(n, complex) for _ in range(4))
+    s = 1
+    while s < n:  # inclusive prefix product q_0 q_1 ... q_k (Hillis-Steele scan; associative)
+        m = n - s
+        a1, c1, a2, c2 = qa[:m], qb[:m], qa[s:], qb[s:]
+        t1, t2, t3, t4 = b1[:m], b2[:m], b3[:m], b4[:m]
+        np.multiply(a1, a2, out=t1)
+        np.multiply(c1, np.conj(c2, out=t2), out=t2)
+        np.multiply(a1, c2, out=t3)
+        np.multiply(c1, np.conj(a2, out=t4), out=t4)
+        np.subtract(t1, t2, out=a2)  # all four products are taken before q[s:] is overwritten
+        np.add(t3, t4, out=c2)
+        s *= 2
+    # attitude at the middle of each interval: the end of the previous one, then half of this one
+    pa = np.empty(n, complex)
+    pb = np.empty(n, complex)
+    pa[0], pb[0] = 1.0, 0.0
+    pa[1:], pb[1:] = qa[:-1], qb[:-1]
+    ma, mb = _qmul(pa, pb, ha, hb)
+    norm = np.sqrt(np.abs(ma) ** 2 + np.abs(mb) ** 2)
+    f = _rotate(ma / norm, mb / norm, x[3:])
+    f_ref = np.add.reduce(f[:, :p], axis=1) / p  # .mean(axis=1): the sum / p
+    dv = (f[:, p:] - f_ref[:, None]).cumsum(axis=1).T * dt_s
+    return dv, f_ref
+
+
+def _check_strapdown_pre(
+    imu_pre: ArrayLike, seg_shape: tuple[int, ...], peak: int, ft_rate_hz: float
+) -> NDArray[np.float64]:
+    """:func:`strapdown_stats`' checks (``seg_shape``: the segment's shape), in its order; the
+    pre-contact rows as floats."""
+    pre = np.asarray(imu_pre, dtype=float)
     need = STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES
     if pre.ndim != 2 or pre.shape[1] != 6:
         raise ValueError(f"imu_pre: expected shape (n, 6), got {pre.shape}")
@@ -943,39 +1258,50 @@ def strapdown_stats(
         raise SegmentError(
             f"too few pre-contact samples for the strapdown: {pre.shape[0]} (need >= {need} before the segment)"
         )
-    if seg.ndim != 2 or seg.shape[1] != 6:
-        raise ValueError(f"imu_seg: expected shape (L, 6), got {seg.shape}")
-    n = seg.shape[0]
+    if len(seg_shape) != 2 or seg_shape[1] != 6:
+        raise ValueError(f"imu_seg: expected shape (L, 6), got {seg_shape}")
+    n = seg_shape[0]
     if n < 2:
         raise SegmentError(f"segment too short: {n} samples")
     if not 1 <= peak < n:
         raise ValueError(f"peak must be in [1, {n}), got {peak}")
     if not ft_rate_hz > 0.0:
         raise ValueError(f"ft_rate_hz must be > 0, got {ft_rate_hz}")
+    return pre
+
+
+def _strapdown_stats_into(
+    out: NDArray[np.float32], pre: NDArray[np.float64], seg: NDArray[np.float64], peak: int, ft_rate_hz: float
+) -> None:
+    """:func:`strapdown_stats` of checked, finite samples into ``out`` (12, STRAPDOWN_COLS), zero."""
+    n = seg.shape[0]
     dt = 1.0 / ft_rate_hz
+    need = STRAPDOWN_PRE_SAMPLES + STRAPDOWN_GUARD_SAMPLES
     g = STRAPDOWN_GUARD_SAMPLES
-    ref = pre[pre.shape[0] - need : pre.shape[0] - g]
     # the rest window: 0.1-0.3 s after the peak (a foot's stance, settled), within the middle
     # half of [peak, L) for short segments; the horizon bounds the integration error's growth
     # (the reference window's noise, 4 mm/s^2, integrates to ~5 mm/s per second) and the cost
     lo = peak + min(int(round(STRAPDOWN_REST_S[0] * ft_rate_hz)), (n - peak) // 4)
     hi = max(min(peak + int(round(STRAPDOWN_REST_S[1] * ft_rate_hz)), peak + 3 * (n - peak) // 4), lo + 1)
     end = min(n, peak + int(round(STRAPDOWN_HORIZON_S * ft_rate_hz)))
-    dv_all, f_ref = strapdown_velocity(ref, np.concatenate([pre[pre.shape[0] - g :], seg[:end]], axis=0), dt)
+    # the reference window, the guard rows and the segment to ``end``: (6, need + end), rows contiguous
+    x = np.empty((6, need + end))
+    x[:, :need] = pre[pre.shape[0] - need :].T
+    x[:, need:] = seg[:end].T
+    dv_all, f_ref = _strapdown_velocity(x, STRAPDOWN_PRE_SAMPLES, dt)
     dv = dv_all[g:]
-    rest = dv[lo:hi].mean(axis=0)
+    rest = np.add.reduce(dv[lo:hi], axis=0) / (hi - lo)  # .mean(axis=0)
     rel = dv - rest[None, :]
-    s1 = rel[:peak].sum(axis=0) * dt
-    s2 = rel[peak:end].sum(axis=0) * dt
+    s1 = np.add.reduce(rel[:peak], axis=0) * dt
+    s2 = np.add.reduce(rel[peak:end], axis=0) * dt
     norm_f = math.sqrt(float(f_ref @ f_ref))
     up = f_ref / norm_f if norm_f > 0.0 else np.array([0.0, 0.0, 1.0])
     rest_up = float(rest @ up)
     s1_up = float(s1 @ up)
     rest2, s12 = float(rest @ rest), float(s1 @ s1)
-    out = np.zeros((12, STRAPDOWN_COLS), np.float32)
     out[:, 0] = np.concatenate([dv[peak], rest, dv[end - 1], s1])
     out[:9, 1] = [
-        *s2,
+        *s2.tolist(),
         math.sqrt(rest2),
         math.sqrt(max(rest2 - rest_up * rest_up, 0.0)),  # the horizontal part (normal to gravity)
         rest_up,
@@ -983,7 +1309,6 @@ def strapdown_stats(
         math.sqrt(max(s12 - s1_up * s1_up, 0.0)),
         norm_f,
     ]
-    return out
 
 
 @dataclass
