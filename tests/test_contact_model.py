@@ -256,6 +256,10 @@ def test_shipped_estimator_and_bad_input() -> None:
     x0, seg = est.impact_features(imp.ft, imp.imu)
     assert seg == est.predict(imp.ft, imp.imu).segment
     assert x0.shape == (12, est.n_features)
+    with torch.no_grad():  # a real impact's input: outputs of millimetres, to 1 um absolute as before
+        eager0 = est.model.net(torch.from_numpy(x0[None] / est.model.input_scale.numpy()[None, :, None]))
+    eager0_m = (eager0 * est.model.target_std + est.model.target_mean).numpy() / 1000.0
+    np.testing.assert_allclose(est.predict_features(x0[None]), eager0_m, rtol=0, atol=1e-6)
     x = np.repeat(x0[None], 5, axis=0)
     nd = est.n_features - est.n_stats_cols  # random detail coefficients, the impact's own statistics
     x[:, :, :nd] = np.random.default_rng(0).normal(size=(5, 12, nd)) * est.model.input_scale.numpy()[None, :, None]
