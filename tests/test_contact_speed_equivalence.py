@@ -138,3 +138,49 @@ def test_stats_strapdown_and_dwt_match_their_references(impacts: list[tuple[np.n
         assert np.array_equal(F.dwt_features(sig, 320), ref)
         x_all, _ = F.impact_features(ft, imu, stats=True, release=True)
         assert np.array_equal(x_all, F.contact_features(sig, 320, imu_pre=pre, release=rel))
+
+
+def _bounce() -> tuple[np.ndarray, np.ndarray]:
+    """F_z back to zero two samples after contact, then a second load: the release window starts
+    before the segment."""
+    rng = np.random.default_rng(1)
+    n, s = 200, 60
+    ft = rng.normal(0.0, 0.05, (n, 6))
+    ft[:, 2] -= 3.0
+    fz = np.zeros(n)
+    fz[s], fz[s + 1], fz[s + 2] = 20.0, 40.0, -1.0
+    fz[s + 3 : s + 30] = 30.0 + 5.0 * np.sin(np.linspace(0.0, np.pi, 27))
+    ft[:, 2] += fz
+    imu = rng.normal(0.0, 0.01, (2 * n, 6))
+    imu[:, 5] += 9.81
+    return ft, imu
+
+
+@pytest.mark.parametrize("pre_samples", [0, 2, 3])
+def test_release_window_before_the_segment_is_aligned(pre_samples: int) -> None:
+    ft, imu = _bounce()
+    sig, pre, rel, seg = F.segment_impact_release(ft, imu, pre_samples=pre_samples, pitch=False)
+    assert np.isfinite(rel).all() and np.isfinite(sig).all() and np.isfinite(pre).all()
+    # the same block as the whole record's alignment gives (explicit stamps take that path)
+    ft_t, imu_t = np.arange(ft.shape[0]) / 200.0, np.arange(imu.shape[0]) / 400.0
+    ref = F.segment_impact_release(ft, imu, ft_t, imu_t, pre_samples=pre_samples, pitch=False)
+    np.testing.assert_array_equal(rel, ref[2])
+    np.testing.assert_array_equal(sig, ref[0])
+
+
+def test_array_subclasses_and_bad_rates(impacts: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    from monitor.contact.estimator import ContactEstimator
+
+    ft, imu = impacts[0]
+    with warnings.catch_warnings():  # np.matrix warns that it is not recommended: a caller's choice
+        warnings.simplefilter("ignore", PendingDeprecationWarning)
+        m_ft, m_imu = np.matrix(ft), np.matrix(imu)
+    ref = F.segment_impact_release(ft, imu)
+    mat = F.segment_impact_release(m_ft, m_imu)
+    for a, b in zip(ref[:3], mat[:3], strict=True):
+        np.testing.assert_array_equal(a, b)
+    est = ContactEstimator()
+    assert est.predict(m_ft, imu) == est.predict(ft, imu)
+    for rates in ((200.0, 0.0), (0.0, 400.0), (200.0, float("inf")), (float("nan"), 400.0)):
+        with pytest.raises(ValueError, match="must be finite and > 0"):
+            F.segment_impact_release(ft, imu, ft_rate_hz=rates[0], imu_rate_hz=rates[1])

@@ -149,3 +149,19 @@ def test_simulated_uphill_cohesive_feet_state3_on_the_in_contact_trajectory(monk
         released_jump.append(abs(x[jb] - x[last]))
     # the released position is mm away on these impacts: the truth would have seen it
     assert max(released_jump) > 1e-3
+
+
+def test_break_right_after_the_peak_never_puts_state3_before_state2() -> None:
+    # a peak at step 30 whose parabola vertex lies after it, the normal force gone at step 31
+    n = 60
+    f = np.zeros(n)
+    f[20:31] = np.linspace(5.0, 40.0, 11)
+    f[31] = 39.9
+    nn = f.copy()
+    nn[29], nn[30], nn[31] = 30.0, 3.0, 0.0
+    x = np.linspace(0.0, 0.01, n)
+    z = np.where(np.arange(n) >= 20, 0.004, -0.001)
+    ev = truth_events(f, x, z, DT, fg=40.0, normal_n=nn)
+    assert ev.t_state2_s > 30 * DT  # the vertex moved state 2 forward
+    assert ev.t_state3_s == ev.t_state2_s  # no stable phase, not a negative one
+    assert ev.x3_m == ev.x2_m

@@ -47,3 +47,19 @@ def test_refuses_other_impacts_and_empty_directories(tmp_path, impacts) -> None:
         compare(old, new)
     with pytest.raises(SystemExit):
         main([str(old), str(new)])
+    np.savez(new / "nm.npz", ft=np.zeros((3, 6)))  # some other .npz
+    with pytest.raises(ValueError, match="not an impact dataset"):
+        compare(old, new)
+
+
+def test_nan_arrays_compare_equal(tmp_path, impacts) -> None:
+    old, new = tmp_path / "old", tmp_path / "new"
+    old.mkdir()
+    new.mkdir()
+    save_dataset(old / "nm.npz", impacts)
+    with np.load(old / "nm.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["meta_omega_rad_s"] = np.full_like(arrays["meta_omega_rad_s"], np.nan)  # the same NaNs on both sides
+    np.savez(old / "nm.npz", **arrays)
+    np.savez(new / "nm.npz", **arrays)
+    assert compare(old, new)[1] == "   differ: none"

@@ -465,12 +465,12 @@ def evaluate_models(
             rows = np.array(entry["test_index"], dtype=np.int64)
             split = "test (20 %)"
         elif key in ("nm", "em") and entry and split_rule == "auto":
-            log.warning(
-                "%s: not the data %s was trained on (neither its arrays' nor its impact specs' digest "
-                "matches training.json): scoring every impact, training rows included if they are shared",
-                path,
-                net,
+            why = (
+                "it was trained on a --limit subset (no test split of the whole set)"
+                if match != "none"
+                else "not the data it was trained on (neither its arrays' nor its impact specs' digest matches)"
             )
+            log.warning("%s, net %s: %s: scoring every impact, training rows included if shared", path, net, why)
         ok, pred, failed = _predict_dataset(model_dir, net, ds, rows, pre_contact_s)
         true = ds.targets_m()[ok]
         scores = score(pred, true, ds.mode[ok])

@@ -96,9 +96,10 @@ def _frozen(net: torch.nn.Module, width: int) -> Callable[[torch.Tensor], torch.
 def _as_float(a: ArrayLike) -> NDArray[np.floating[Any]]:
     """``np.asarray(a, dtype=float)``, but a float32 array as it is (the feature step converts what it
     reads: the same values, without a float64 copy of the whole record)."""
-    if isinstance(a, np.ndarray) and a.dtype in (np.float32, np.float64):
-        return a
-    out: NDArray[np.float64] = np.asarray(a, dtype=float)
+    b: NDArray[Any] = np.asarray(a)  # no copy of an ndarray; a subclass (np.matrix) becomes one
+    if b.dtype in (np.float32, np.float64):
+        return b
+    out: NDArray[np.float64] = np.asarray(b, dtype=float)
     return out
 
 

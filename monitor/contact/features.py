@@ -164,10 +164,9 @@ def _check(arr: ArrayLike, name: str, cols: int) -> NDArray[np.float64]:
 def _check_raw(arr: ArrayLike, name: str, cols: int) -> NDArray[np.floating[Any]]:
     """:func:`_check`, but a float32 array is kept as it is (its values are exact as float64;
     each use converts what it reads, so no copy of the whole record is made)."""
-    if isinstance(arr, np.ndarray) and arr.dtype in (np.float32, np.float64):
-        a: NDArray[np.floating[Any]] = arr
-    else:
-        a = np.asarray(arr, dtype=float)
+    a: NDArray[np.floating[Any]] = np.asarray(arr)  # no copy of an ndarray; a subclass (np.matrix) becomes one
+    if a.dtype not in (np.float32, np.float64):
+        a = np.asarray(a, dtype=float)
     if a.ndim != 2 or a.shape[1] != cols:
         raise ValueError(f"{name}: expected shape (n, {cols}), got {a.shape}")
     return a
@@ -461,6 +460,8 @@ def _segment_all(
     whole record's, see :func:`_align_rows`); the other rows hold NaN."""
     if pre_samples < 0:
         raise ValueError(f"pre_samples must be >= 0, got {pre_samples}")
+    if not (0.0 < ft_rate_hz < math.inf and 0.0 < imu_rate_hz < math.inf):
+        raise ValueError(f"ft_rate_hz and imu_rate_hz must be finite and > 0, got {ft_rate_hz}, {imu_rate_hz}")
     f = _check_raw(ft, "ft", 6)
     i = _check_raw(imu, "imu", 6)
     if not np.isfinite(f).all() or not np.isfinite(i).all():
@@ -486,7 +487,9 @@ def _segment_all(
     after = full[p + 1 :, 2] <= 0.0
     j = int(after.argmax()) if after.size else 0
     k = p + 1 + j if after.size and after[j] else n - 1
-    r0, r1 = max(0, seg.start - pre_samples), max(seg.end, min(k + RELEASE_OFFSETS[1], n))
+    # (the release window can start before the segment when F_z returns to zero right after the peak)
+    r0 = max(0, min(seg.start - pre_samples, k + RELEASE_OFFSETS[0]))
+    r1 = max(seg.end, min(k + RELEASE_OFFSETS[1], n))
     default_stamps = ft_t_s is None and imu_t_s is None and 1e-3 < ft_rate_hz < 1e9 and 1e-3 < imu_rate_hz < 1e9
     if not (default_stamps and _align_rows(full, ft_t, imu_t, i, r0, r1)):
         _align_into(full[:, 6:], ft_t, imu_t, i)
@@ -1265,8 +1268,8 @@ def _check_strapdown_pre(
         raise SegmentError(f"segment too short: {n} samples")
     if not 1 <= peak < n:
         raise ValueError(f"peak must be in [1, {n}), got {peak}")
-    if not ft_rate_hz > 0.0:
-        raise ValueError(f"ft_rate_hz must be > 0, got {ft_rate_hz}")
+    if not ft_rate_hz > 0.0 or round(STRAPDOWN_HORIZON_S * ft_rate_hz) < 1:
+        raise ValueError(f"ft_rate_hz must be > 0 and give the strapdown horizon one sample, got {ft_rate_hz}")
     return pre
 
 

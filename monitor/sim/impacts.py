@@ -278,9 +278,7 @@ def _state3_in_contact(
     jb = j2 + int(broke[0])  # first released step: x[jb] is the released position
     crossed = np.flatnonzero(f[j2:jb] <= 0.0)
     if crossed.size:  # the force crosses zero while the sole is still held: as before
-        jc = j2 + int(crossed[0])
-        if jc == 0:
-            return 0.0, float(x[0])
+        jc = j2 + int(crossed[0])  # > j2: the force is positive at state 2
         kc = (jc - 1) + f[jc - 1] / (f[jc - 1] - f[jc])
         return float(kc), float(np.interp(kc, np.arange(f.size, dtype=float), x))
     last = jb - 1  # the last in-contact step
@@ -328,7 +326,10 @@ def truth_events(
       the linear zero crossing within the first step before ``jb`` in which the force falls to
       <= 0 where there is one; otherwise both (a) and (b) are extrapolated linearly from the
       last two in-contact steps ``jb - 2``, ``jb - 1`` (the force's and the normal force's
-      decline to zero; never past ``jb``).
+      decline to zero; never past ``jb``). With ``normal_n`` None the first step with the force
+      <= 0 is the break step itself, so state 3 is always that extrapolation (not the chord
+      through a negative force sample that the rule before 2026-12-23 took). State 3 is never
+      before state 2 (a contact that ends within the peak's step has no stable phase: t3 = t2).
 
     Positions and depths at states 1 and 2 (and the wheel's state 3) are linearly interpolated
     at their times. The feet's state-3 position ``x3_m`` lies on the in-contact trajectory: it is
@@ -383,6 +384,8 @@ def truth_events(
         x3 = at(x, k3)
     else:
         k3, x3 = _state3_in_contact(f, nn, x, j2)
+        if k3 < k2:  # the contact ends within the peak's step (not in the simulator): no stable phase
+            k3, x3 = k2, at(x, k2)
     return TruthEvents(
         t_state1_s=k1 * dt_s,
         t_state2_s=k2 * dt_s,

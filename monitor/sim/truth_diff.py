@@ -29,11 +29,18 @@ def compare(old: Path, new: Path, min_mm: float = 0.5) -> list[str]:
         with np.load(pa, allow_pickle=False) as za, np.load(pb, allow_pickle=False) as zb:
             a = {k: za[k] for k in za.files}
             b = {k: zb[k] for k in zb.files}
+        missing = {"mode", "terrain", "meta_slope_rad", *_TARGETS.values()} - (set(a) & set(b))
+        if missing:
+            raise ValueError(f"{name}: not an impact dataset (no {', '.join(sorted(missing))})")
         if set(a) != set(b) or a["mode"].shape != b["mode"].shape or not (
             np.array_equal(a["mode"], b["mode"]) and np.array_equal(a["terrain"], b["terrain"])
         ):
             raise ValueError(f"{name}: the two datasets do not hold the same impacts")
-        same = sorted(k for k in a if a[k].shape == b[k].shape and np.array_equal(a[k], b[k]))
+        same = sorted(
+            k
+            for k in a
+            if a[k].shape == b[k].shape and np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind in "fc")
+        )
         lines.append(f"== {name}: {len(a['mode'])} impacts; identical arrays: {len(same)} of {len(a)}")
         lines.append(f"   differ: {', '.join(sorted(set(a) - set(same))) or 'none'}")
         slope = np.round(np.degrees(a["meta_slope_rad"])).astype(int)
