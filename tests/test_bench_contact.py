@@ -15,6 +15,6 @@ def test_bench_contact_runs_every_mode_with_the_shipped_model(capsys: pytest.Cap
     d = json.loads(capsys.readouterr().out)
     assert sorted({r["mode"] for r in d["impacts"]}) == ["driving_wheel", "locked_wheel", "planar_foot"]
     for r in d["impacts"]:
-        for key in ("full_ms", "features_ms", "cnn_ms", "ref27_ms"):
+        for key in ("full_ms", "full_stamped_ms", "features_ms", "cnn_ms", "ref27_ms"):
             assert math.isfinite(r[key]) and r[key] > 0.0, (key, r)
     assert d["threads"] == 1 and math.isfinite(d["ratio_full_over_features"])

@@ -338,3 +338,25 @@ def test_fold_records_per_mode() -> None:
         np.testing.assert_allclose(mean, rec["val_within_1mm"], atol=1e-12)
     with pytest.raises(ValueError, match="modes"):
         plan_cnn(x, y, folds=2, epochs=1, modes=modes[:5])
+
+
+def test_inference_net_runs_the_branches_as_one_grouped_convolution() -> None:
+    from monitor.contact.features import STATS_COLS
+    from monitor.contact.model import InferenceNet
+
+    torch.manual_seed(3)
+    torch.set_num_threads(1)
+    shipped = ContactEstimator().model.net
+    nets = (TwoBranchCNN(40, hidden=8), TwoBranchCNN(40, hidden=8, n_stats_cols=STATS_COLS), shipped)
+    for net in nets:
+        net.eval()
+        x = torch.randn(4, 12, net.input_width)
+        fast = InferenceNet(net)
+        assert fast.c1.groups == 2 and fast.c1.weight.shape[0] == 2 * net.ft_branch.conv[0].out_channels
+        with torch.no_grad():
+            np.testing.assert_allclose(fast(x).numpy(), net(x).numpy(), rtol=1e-5, atol=1e-6)
+            # a change in one half of the input moves only that branch's part
+            y = x.clone()
+            y[:, 6:, : net.n_features] += 1.0
+            ba = torch.cat([net.ft_branch(x[:, :6, : net.n_features]), net.imu_branch(y[:, 6:, : net.n_features])], 1)
+            np.testing.assert_allclose(fast(y).numpy(), net.after_branches(y, ba).numpy(), rtol=1e-5, atol=1e-6)

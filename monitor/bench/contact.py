@@ -80,6 +80,13 @@ def run(args: argparse.Namespace) -> int:
         def full(ft: Any = ft, imu: Any = imu) -> object:
             return est.predict(ft, imu)
 
+        # the daemon's path: the streaming segmenter hands over the sensors' own (absolute) stamps
+        ft_t = 1.7e9 + np.arange(len(ft)) / est.ft_rate_hz
+        imu_t = 1.7e9 + np.arange(len(imu)) / est.imu_rate_hz
+
+        def full_stamped(ft: Any = ft, imu: Any = imu, ft_t: Any = ft_t, imu_t: Any = imu_t) -> object:
+            return est.predict(ft, imu, ft_t, imu_t)
+
         def feats(ft: Any = ft, imu: Any = imu) -> object:
             # segmentation, the pre-contact IMU rows (strapdown), DWT and statistics: all of it
             x, _ = est.impact_features(ft, imu)
@@ -109,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
                 "samples": int(len(ft)),
                 "full_ms": 1e3 * _median_s(full, args.repeats),
                 "full_min_ms": 1e3 * _MINS[id(full)],
+                "full_stamped_ms": 1e3 * _median_s(full_stamped, args.repeats),
                 "features_ms": 1e3 * _median_s(feats, args.repeats),
                 "features_min_ms": 1e3 * _MINS[id(feats)],
                 "cnn_ms": 1e3 * _median_s(cnn, args.repeats),
@@ -118,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
             }
         )
     out: dict[str, Any] = {"threads": 1, "impacts": rows}
-    keys = ("full_ms", "features_ms", "cnn_ms", "cnn_eager_ms", "ref27_ms")
+    keys = ("full_ms", "full_stamped_ms", "features_ms", "cnn_ms", "cnn_eager_ms", "ref27_ms")
     med = {k: statistics.median(r[k] for r in rows) for k in keys}
     out["median"] = med
     out["ratio_full_over_features"] = med["full_ms"] / med["features_ms"]
@@ -212,7 +220,8 @@ def run(args: argparse.Namespace) -> int:
             f"features {mm['features_min_ms']:.3f} ms, CNN {mm['cnn_min_ms']:.3f} ms"
         )
         print(
-            f"median: full {med['full_ms']:.3f} ms (max {out['max_full_ms']:.3f}); full / features = "
+            f"median: full {med['full_ms']:.3f} ms (max {out['max_full_ms']:.3f}; with the sensors' own "
+            f"stamps, the daemon's path, {med['full_stamped_ms']:.3f} ms); full / features = "
             f"{out['ratio_full_over_features']:.2f}; CNN / ref27 = {out['ratio_cnn_over_ref27']:.1f}; "
             f"eager CNN / frozen CNN = {out['ratio_cnn_eager_over_frozen']:.2f}; load {out['load_average'][0]:.1f}"
         )

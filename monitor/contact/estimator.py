@@ -29,6 +29,7 @@ from monitor.contact.features import (
     _contact_features,
     _segment_impact_release,
 )
+from monitor.contact.model import InferenceNet, TwoBranchCNN
 from monitor.status import Level
 
 __all__ = ["ContactEstimate", "ContactEstimator", "shipped_model_dir", "NETS"]
@@ -138,7 +139,9 @@ class ContactEstimator:
         # columns of the input matrix: N detail coefficients + the segment statistics (if any)
         # + the release block (if any)
         self.n_features = int(self.model.meta["n_features"]) + self.n_stats_cols + self.n_release_cols
-        self._fast = _frozen(self.model.net, self.n_features)
+        cnn = self.model.net
+        # the conv branches as one grouped convolution (model.InferenceNet), then traced and frozen
+        self._fast = _frozen(InferenceNet(cnn) if isinstance(cnn, TwoBranchCNN) else cnn, self.n_features)
 
     def features(
         self,

@@ -24,6 +24,7 @@ readout's input (its D2 regressions and release gate only, :func:`~monitor.conta
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -200,7 +201,13 @@ class TwoBranchCNN(nn.Module):
         if x.ndim != 3 or x.shape[1] != 12 or x.shape[2] != self.input_width:
             raise ValueError(f"expected input (B, 12, {self.input_width}), got {tuple(x.shape)}")
         n = self.n_features
-        parts = [self.branch_dropout(torch.cat([self.ft_branch(x[:, :6, :n]), self.imu_branch(x[:, 6:, :n])], dim=1))]
+        return self.after_branches(x, torch.cat([self.ft_branch(x[:, :6, :n]), self.imu_branch(x[:, 6:, :n])], dim=1))
+
+    def after_branches(self, x: torch.Tensor, branches: torch.Tensor) -> torch.Tensor:
+        """The rest of :meth:`forward` from the two conv branches' outputs ``branches`` (B, 2 hidden):
+        the statistics sub-pipeline, the head and the readout."""
+        n = self.n_features
+        parts = [self.branch_dropout(branches)]
         z = None
         if self.stats_branch is not None:
             z = self.stats_branch.standardise(x[:, :, n : n + self.n_stats_cols])
@@ -212,6 +219,52 @@ class TwoBranchCNN(nn.Module):
                 r = (x[:, :, k:].reshape(x.shape[0], -1) - self.release_mean) / self.release_std.clamp_min(1e-9)
                 z = torch.cat([z, r], dim=1)
             out = self.readout(z, out)
+        return out
+
+
+def _grouped(a: nn.Conv2d, b: nn.Conv2d) -> nn.Conv2d:
+    """One ``groups=2`` convolution holding ``a`` (input channel group 0) and ``b`` (group 1)."""
+    if a.bias is None or b.bias is None or a.weight.shape != b.weight.shape or a.padding != (1, 1):
+        raise ValueError("the two branches' convolutions must be ConvBlock's (3 x 3, padding 1, biases)")
+    g = nn.Conv2d(2 * a.in_channels, 2 * a.out_channels, 3, padding=1, groups=2)
+    with torch.no_grad():
+        g.weight.copy_(torch.cat([a.weight, b.weight]))
+        assert g.bias is not None
+        g.bias.copy_(torch.cat([a.bias, b.bias]))
+    return g
+
+
+class InferenceNet(nn.Module):
+    """A trained :class:`TwoBranchCNN` for inference, its two conv branches run as one grouped
+    convolution per layer (``groups=2``: the F/T map and the IMU map as two channels of one
+    input): one dispatch per layer instead of two, ~0.2 ms less per impact on one thread. The
+    weights are copies of ``net``'s (taken at construction); the statistics, head and readout
+    are ``net``'s own (:meth:`TwoBranchCNN.after_branches`). Eval mode only (no dropout). The
+    arithmetic per output channel is the branches'; the estimator traces and freezes it
+    (a test holds it to the eager network)."""
+
+    def __init__(self, net: TwoBranchCNN) -> None:
+        super().__init__()
+        a, b = net.ft_branch, net.imu_branch
+        self.net = net.eval()
+        self.n_features = net.n_features
+        self.side = a.side
+        c1a, c2a, c1b, c2b = (cast(nn.Conv2d, m) for m in (a.conv[0], a.conv[3], b.conv[0], b.conv[3]))
+        self.c1 = _grouped(c1a, c1b)
+        self.c2 = _grouped(c2a, c2b)
+        self.fc_a, self.fc_b = a.fc, b.fc
+        self.split = c2a.out_channels
+        self.pool = nn.MaxPool2d(2)
+        self.eval()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        bsz, n, s = x.shape[0], self.n_features, self.side
+        h = x[:, :, :n].reshape(bsz, 2, -1)  # rows 0-5 (F/T) and 6-11 (IMU), each flattened as a branch does
+        h = nn.functional.pad(h, (0, s * s - h.shape[2])).reshape(bsz, 2, s, s)
+        y = self.pool(torch.relu(self.c2(self.pool(torch.relu(self.c1(h))))))
+        ya, yb = y[:, : self.split].flatten(1), y[:, self.split :].flatten(1)
+        branches = torch.cat([torch.relu(self.fc_a(ya)), torch.relu(self.fc_b(yb))], dim=1)
+        out: torch.Tensor = self.net.after_branches(x, branches)
         return out
 
 
