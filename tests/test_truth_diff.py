@@ -15,13 +15,18 @@ def impacts():  # type: ignore[no-untyped-def]
     return simulate_impacts(specs, seed=4)
 
 
-def test_reports_the_moved_truth_and_the_identical_arrays(tmp_path, impacts, capsys) -> None:
+def _saved(tmp_path, impacts):  # type: ignore[no-untyped-def]
+    """``old/nm.npz`` of the impacts, an empty ``new/``, and the arrays of the saved dataset."""
     old, new = tmp_path / "old", tmp_path / "new"
     old.mkdir()
     new.mkdir()
     save_dataset(old / "nm.npz", impacts)
     with np.load(old / "nm.npz") as z:
-        arrays = {k: z[k] for k in z.files}
+        return old, new, {k: z[k] for k in z.files}
+
+
+def test_reports_the_moved_truth_and_the_identical_arrays(tmp_path, impacts, capsys) -> None:
+    old, new, arrays = _saved(tmp_path, impacts)
     n_arrays = len(arrays)
     arrays["meta_d2_m"] = arrays["meta_d2_m"] + np.array([0.0, 2e-3, 1e-4])  # two moved, one by > 0.5 mm
     np.savez(new / "nm.npz", **arrays)
@@ -53,12 +58,7 @@ def test_refuses_other_impacts_and_empty_directories(tmp_path, impacts) -> None:
 
 
 def test_nan_arrays_compare_equal(tmp_path, impacts) -> None:
-    old, new = tmp_path / "old", tmp_path / "new"
-    old.mkdir()
-    new.mkdir()
-    save_dataset(old / "nm.npz", impacts)
-    with np.load(old / "nm.npz") as z:
-        arrays = {k: z[k] for k in z.files}
+    old, new, arrays = _saved(tmp_path, impacts)
     arrays["meta_omega_rad_s"] = np.full_like(arrays["meta_omega_rad_s"], np.nan)  # the same NaNs on both sides
     np.savez(old / "nm.npz", **arrays)
     np.savez(new / "nm.npz", **arrays)
