@@ -29,21 +29,30 @@ def _file_digest(path: Path) -> str:
     return h.hexdigest()[:16]
 
 
+def _arrays_digest(path: Path, keys: tuple[str, ...] | None = None) -> str:
+    """Digest of a dataset's arrays ``keys`` (default: all, sorted): names, dtypes, shapes, bytes;
+    "" when one of ``keys`` is missing."""
+    import numpy as np
+
+    h = hashlib.sha256()
+    with np.load(path, allow_pickle=False) as z:
+        names = sorted(z.files) if keys is None else keys
+        if any(k not in z.files for k in names):
+            return ""
+        for k in names:
+            a = np.ascontiguousarray(z[k])
+            h.update(f"{k}:{a.dtype.str}:{a.shape}".encode())
+            h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
 def _content_digest(path: Path) -> str:
     """Digest of a dataset's arrays (names, dtypes, shapes, bytes), not of the .npz file.
 
     A re-simulated dataset with the same seed has the same content but other zip time
     stamps, so this is what identifies "the data the model was trained on".
     """
-    import numpy as np
-
-    h = hashlib.sha256()
-    with np.load(path, allow_pickle=False) as z:
-        for k in sorted(z.files):
-            a = np.ascontiguousarray(z[k])
-            h.update(f"{k}:{a.dtype.str}:{a.shape}".encode())
-            h.update(a.tobytes())
-    return h.hexdigest()[:16]
+    return _arrays_digest(path)
 
 
 _SPEC_ARRAYS = ("mode", "terrain", "meta_slope_rad", "meta_heading_rad", "meta_speed_m_s", "meta_load_n")
@@ -57,17 +66,7 @@ def _specs_digest(path: Path) -> str:
     one CPU's maths library to another's (the content digest then differs). Equal specs mean
     equal impacts row for row: the training's test rows are still rows it never trained on.
     """
-    import numpy as np
-
-    h = hashlib.sha256()
-    with np.load(path, allow_pickle=False) as z:
-        for k in _SPEC_ARRAYS:
-            if k not in z.files:
-                return ""
-            a = np.ascontiguousarray(z[k])
-            h.update(f"{k}:{a.dtype.str}:{a.shape}".encode())
-            h.update(a.tobytes())
-    return h.hexdigest()[:16]
+    return _arrays_digest(path, _SPEC_ARRAYS)
 
 
 def _data_match(entry: dict[str, Any], path: Path) -> str:
